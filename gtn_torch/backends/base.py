@@ -1,0 +1,98 @@
+"""The backend interface: what a robot (simulated or real) must offer the coordination layer.
+
+Nothing here imports MuJoCo. A real-robot backend implements the same five methods: ``observe`` reads
+the state estimate (robot pose from the arm's controller, object poses and facts from perception),
+``execute`` streams a Cartesian reference to the arm's impedance controller and reports what happened,
+``reset`` asks an operator (or a fixture) to lay out a problem instance, and ``save_state`` /
+``restore_state`` may raise ``NotImplementedError`` on hardware (search baselines then cannot run).
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+from typing import Any
+
+import torch
+
+from gtn_torch.state import State
+
+
+@dataclasses.dataclass
+class ReferenceTrajectory:
+    """A Cartesian reference for the low-level controller.
+
+    Attributes:
+        times: (T,) seconds from the start of the execution, increasing.
+        poses: (T, 7) end-effector poses ``[x, y, z, qw, qx, qy, qz]`` in the world frame.
+        gripper: (T,) gripper command in [0, 1] (0 open / suction off, 1 closed / suction on).
+    """
+
+    times: torch.Tensor
+    poses: torch.Tensor
+    gripper: torch.Tensor
+
+    def __post_init__(self) -> None:
+        from gtn_torch.errors import GtnInputError
+
+        T = self.times.shape[0]
+        if self.times.ndim != 1 or self.poses.shape != (T, 7) or self.gripper.shape != (T,):
+            raise GtnInputError(
+                "ReferenceTrajectory: expected times (T,), poses (T, 7), gripper (T,); got "
+                f"{tuple(self.times.shape)}, {tuple(self.poses.shape)}, {tuple(self.gripper.shape)}"
+            )
+        for name in ("times", "poses", "gripper"):
+            if not torch.isfinite(getattr(self, name)).all():
+                raise GtnInputError(f"ReferenceTrajectory.{name} has non-finite values")
+
+
+@dataclasses.dataclass
+class TaskInstance:
+    """A problem ``(s_0, s_G)`` of a task family, reproducible from ``seed``."""
+
+    initial: State
+    goal: State
+    seed: int
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass
+class ExecutionOutcome:
+    """What the backend observed while executing one reference.
+
+    Attributes:
+        final_state: the state observed after the execution settled.
+        tracking_rmse_m: RMS position error between reference and achieved end-effector path.
+        duration_s: simulated (or real) seconds the execution took.
+        aborted: True when the backend stopped early (collision limit, joint limit, timeout).
+        info: backend-specific diagnostics.
+    """
+
+    final_state: State
+    tracking_rmse_m: float
+    duration_s: float
+    aborted: bool = False
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+class Backend(abc.ABC):
+    """A robot cell the coordinator can act on."""
+
+    @abc.abstractmethod
+    def observe(self) -> State:
+        """The current state estimate."""
+
+    @abc.abstractmethod
+    def execute(self, reference: ReferenceTrajectory) -> ExecutionOutcome:
+        """Track ``reference`` with the low-level controller and report the outcome."""
+
+    @abc.abstractmethod
+    def reset(self, instance: TaskInstance) -> State:
+        """Lay out ``instance.initial`` and return the observed state."""
+
+    def save_state(self) -> Any:
+        """An opaque snapshot that ``restore_state`` accepts (simulators only)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot save its state (a real robot cannot)")
+
+    def restore_state(self, snapshot: Any) -> None:
+        raise NotImplementedError(f"{type(self).__name__} cannot restore a state (a real robot cannot)")
