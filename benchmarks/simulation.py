@@ -1,0 +1,141 @@
+"""Simulation benchmarks: torch-vs-MuJoCo FK agreement, controller tracking, simulation speed.
+
+    OMP_NUM_THREADS=1 python benchmarks/simulation.py [--out results.json] [--only fk,tracking,speed]
+
+Each benchmark is a function ``() -> dict`` in ``BENCHMARKS``; application benchmarks can be added to
+that dict. Numbers are printed as JSON (and written to ``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+
+import mujoco
+import numpy as np
+import torch
+
+from gtn_torch.backends.base import ReferenceTrajectory
+from gtn_torch.backends.mujoco import scene as S
+from gtn_torch.backends.mujoco.backend import MujocoBackend
+from gtn_torch.backends.mujoco.controller import quat_mul_np
+from gtn_torch.backends.mujoco.kinematics import PandaKinematics
+
+
+def min_jerk_reference(p0, p1, q0, T, axis=None, angle=0.0, n=101) -> ReferenceTrajectory:
+    ts = np.linspace(0.0, T, n)
+    s = ts / T
+    mj = 10 * s**3 - 15 * s**4 + 6 * s**5
+    pos = p0 + mj[:, None] * (p1 - p0)
+    quats = np.repeat(q0[None], n, 0)
+    if axis is not None:
+        ang = angle * mj
+        dq = np.concatenate([np.cos(ang / 2)[:, None], np.sin(ang / 2)[:, None] * axis], 1)
+        quats = quat_mul_np(dq, quats)
+    poses = torch.tensor(np.concatenate([pos, quats], 1))
+    return ReferenceTrajectory(torch.tensor(ts), poses, torch.zeros(n, dtype=torch.float64))
+
+
+def bench_fk(n: int = 1000) -> dict:
+    """Max |torch FK - MuJoCo site pose| over n random configurations, and FK/Jacobian timings."""
+    out = {}
+    for tool in S.TOOLS:
+        kin = PandaKinematics(tool)
+        model = S.build_model(S.SceneSpec(tool=tool))
+        data = mujoco.MjData(model)
+        rng = np.random.default_rng(0)
+        Q = rng.uniform(model.jnt_range[:7, 0], model.jnt_range[:7, 1], size=(n, 7))
+        t0 = time.perf_counter()
+        poses = kin.forward(torch.tensor(Q)).numpy()
+        t_fk = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        kin.jacobian(torch.tensor(Q))
+        t_jac = time.perf_counter() - t0
+        sid = model.site(S.EE_SITE).id
+        err_p, err_q = 0.0, 0.0
+        quat = np.zeros(4)
+        for i in range(n):
+            data.qpos[:7] = Q[i]
+            mujoco.mj_kinematics(model, data)
+            mujoco.mju_mat2Quat(quat, data.site_xmat[sid])
+            quat *= 1.0 if quat[0] >= 0 else -1.0
+            err_p = max(err_p, float(np.linalg.norm(poses[i, :3] - data.site_xpos[sid])))
+            err_q = max(err_q, float(np.abs(poses[i, 3:] - quat).max()))
+        out[tool] = {"n": n, "max_pos_error_m": err_p, "max_quat_error": err_q,
+                     f"fk_batch{n}_ms": 1e3 * t_fk, f"jacobian_batch{n}_ms": 1e3 * t_jac}
+    return out
+
+
+def bench_tracking(n_refs: int = 10) -> dict:
+    """Tracking of random min-jerk moves (10-30 cm, up to 0.6 rad, 1.5-3 s) from random reachable poses."""
+    out = {}
+    for tool in S.TOOLS:
+        b = MujocoBackend(S.bare_scene(tool), settle_s=0.0)
+        rng = np.random.default_rng(1)
+        pos_rmse, rot_rmse, max_err = [], [], []
+        for _ in range(n_refs):
+            b.go_home()
+            start = b.ee_pose()
+            d = rng.normal(size=3)
+            d *= rng.uniform(0.1, 0.3) / np.linalg.norm(d)
+            d[2] = -abs(d[2]) * 0.5  # stay above the floor
+            axis = rng.normal(size=3)
+            axis /= np.linalg.norm(axis)
+            ref = min_jerk_reference(start[:3], start[:3] + d, start[3:], rng.uniform(1.5, 3.0), axis,
+                                     rng.uniform(0.0, 0.6))
+            o = b.execute(ref)
+            pos_rmse.append(o.tracking_rmse_m)
+            rot_rmse.append(np.degrees(o.info["rot_rmse_rad"]))
+            max_err.append(o.info["max_error_m"])
+        out[tool] = {"n_refs": n_refs, "pos_rmse_mm_mean": 1e3 * float(np.mean(pos_rmse)),
+                     "pos_rmse_mm_max": 1e3 * float(np.max(pos_rmse)),
+                     "rot_rmse_deg_mean": float(np.mean(rot_rmse)),
+                     "rot_rmse_deg_max": float(np.max(rot_rmse)),
+                     "max_pos_error_mm": 1e3 * float(np.max(max_err))}
+    return out
+
+
+def bench_speed(sim_seconds: float = 4.0) -> dict:
+    """mj_step/s with the controller in the loop (execute), and plain mj_step/s, bare scenes."""
+    out = {}
+    for tool in S.TOOLS:
+        b = MujocoBackend(S.bare_scene(tool), settle_s=0.0)
+        start = b.ee_pose()
+        ref = min_jerk_reference(start[:3], start[:3] + np.array([0.0, 0.2, -0.2]), start[3:], sim_seconds)
+        t0 = time.perf_counter()
+        o = b.execute(ref)
+        wall = time.perf_counter() - t0
+        steps = o.info["steps"]
+        b.go_home()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            mujoco.mj_step(b.model, b.data)
+        plain = time.perf_counter() - t0
+        out[tool] = {"timestep_s": b.timestep, "steps": steps,
+                     "steps_per_s_with_controller": steps / wall,
+                     "wall_s_per_sim_s": wall / (steps * b.timestep),
+                     "steps_per_s_plain_mj_step": steps / plain}
+    return out
+
+
+BENCHMARKS: dict[str, Callable[[], dict]] = {"fk": bench_fk, "tracking": bench_tracking, "speed": bench_speed}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=None)
+    parser.add_argument("--only", default=None, help="comma-separated subset of " + ",".join(BENCHMARKS))
+    args = parser.parse_args()
+    names = args.only.split(",") if args.only else list(BENCHMARKS)
+    results = {name: BENCHMARKS[name]() for name in names}
+    text = json.dumps(results, indent=2)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
