@@ -83,12 +83,23 @@ def plot_inputs_per_block(
     x = np.arange(n_blocks)
     offset = 0
     for name in names:
-        ax.bar(x + offset * width, list(ours[name]) + [0] * (n_blocks - len(ours[name])), width, label=f"ours: {name}")
+        ax.bar(
+            x + offset * width,
+            list(ours[name]) + [0] * (n_blocks - len(ours[name])),
+            width,
+            label=f"ours: {name}",
+        )
         offset += 1
         if paper and name in paper:
             vals = list(paper[name])[:n_blocks]
-            ax.bar(x + offset * width, vals + [0] * (n_blocks - len(vals)), width, alpha=0.5, hatch="//",
-                   label=f"paper: {name}")
+            ax.bar(
+                x + offset * width,
+                vals + [0] * (n_blocks - len(vals)),
+                width,
+                alpha=0.5,
+                hatch="//",
+                label=f"paper: {name}",
+            )
             offset += 1
     ax.set_xticks(x + width * (offset - 1) / 2)
     ax.set_xticklabels([f"{i * block + 1}-{(i + 1) * block}" for i in range(n_blocks)])

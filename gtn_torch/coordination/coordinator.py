@@ -1,0 +1,530 @@
+"""Human-in-the-loop coordination (paper Alg. 1 with ExUpGtn and ExUpBrs).
+
+For each task ``(s_0, s_G)``: start at node ``start``; while the task is not solved: choose the next
+skill with the current node's edge selector (argmax if ``rho_e > rho_E``, else ask the operator, add
+``(h(s, s_G), answer)``, add the edge, refit that node); choose the branch with the skill's branch
+selector (argmax if ``rho_b > rho_B``, else ask, add ``(v(s), answer)``, refit); execute; observe.
+
+Beyond the paper (algorithm.md §5, "known gap"):
+
+* novelty check: a confident decision still becomes a query when the selector has fewer than
+  ``min_samples`` samples or the feature is farther than ``novelty_threshold`` (standard units,
+  :meth:`Selector.novelty`) from every training feature;
+* correction channel: after a confident decision the operator's ``correct`` hook may override it;
+  the override is learned like an answer and counted as a correction;
+* counts kept apart: network / branch queries, corrections, confident-but-wrong decisions
+  (against ``ground_truth`` when available), wrong operator answers.
+
+``frozen=True`` (test phase): nothing is learned; a decision that would query counts as "needs a
+human" (``network_queries`` / ``branch_queries`` of a frozen result) and is answered by the
+operator so the run can go on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+from gtn_torch.backends.base import ExecutionOutcome, TaskInstance
+from gtn_torch.coordination.gtn import START, STOP, GeometricTaskNetwork
+from gtn_torch.coordination.journal import Journal
+from gtn_torch.coordination.operators import Operator
+from gtn_torch.errors import GtnInputError
+from gtn_torch.features.extractors import FeatureExtractor
+from gtn_torch.selectors.base import Selector
+from gtn_torch.selectors.logistic import LogisticSelector
+from gtn_torch.skills.spec import SkillSpec
+from gtn_torch.state import State
+
+ExecuteSkill = Callable[[str, str, State], ExecutionOutcome]
+GroundTruth = Callable[[State, State], "tuple[str, str] | None"]
+
+
+@dataclasses.dataclass
+class CoordinatorConfig:
+    """Knobs of the coordinator.
+
+    Attributes:
+        rho_edge, rho_branch: lower confidence bounds ``rho_E``, ``rho_B`` (confident iff ``rho > bound``).
+        max_steps: skill executions per episode before giving up.
+        min_samples: a selector with fewer samples asks even when confident (0 disables; the paper: 0).
+        novelty_threshold: ask when :meth:`Selector.novelty` exceeds it (None disables; the paper: None).
+        frozen: test phase, no learning.
+        learn_stop: when the task is solved, add the sample ``(h(s_G, s_G), stop)`` to the last node
+            (the plan's final triple, eq. 7) without asking.
+        checkpoint_every: write a checkpoint every this many episodes (with a journal).
+    """
+
+    rho_edge: float = 0.8
+    rho_branch: float = 0.8
+    max_steps: int = 30
+    min_samples: int = 0
+    novelty_threshold: float | None = None
+    frozen: bool = False
+    learn_stop: bool = True
+    checkpoint_every: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("rho_edge", "rho_branch"):
+            v = getattr(self, name)
+            if not 0.0 <= v < 1.0:
+                raise GtnInputError(f"{name}: expected a confidence bound in [0, 1), got {v}")
+        if self.max_steps < 1:
+            raise GtnInputError(f"max_steps: expected >= 1, got {self.max_steps}")
+
+
+@dataclasses.dataclass
+class StepRecord:
+    """One executed (or stopped) step. ``*_reason`` is ``confident`` or why the operator was asked:
+    ``no_edges | low_confidence | few_samples | novel | single_branch``."""
+
+    step: int
+    node: str
+    skill: str
+    branch: str | None
+    edge_confidence: float
+    branch_confidence: float
+    edge_reason: str
+    branch_reason: str | None
+    edge_novelty: float
+    branch_novelty: float
+    edge_queried: bool
+    branch_queried: bool
+    skill_corrected: bool = False
+    branch_corrected: bool = False
+    skill_correct: bool | None = None  # the final decision vs ground truth (None: unknown)
+    branch_correct: bool | None = None
+    decision_time_s: float = 0.0
+    refit_time_s: float = 0.0
+    execution_aborted: bool = False
+
+    @property
+    def lowest_confidence(self) -> float:
+        return min(self.edge_confidence, self.branch_confidence)
+
+
+@dataclasses.dataclass
+class EpisodeResult:
+    """Everything counted in one episode (see the module docstring for the definitions)."""
+
+    episode: int
+    success: bool
+    reason: str  # solved | stop | max_steps
+    frozen: bool
+    steps: list[StepRecord]
+    network_queries: int = 0
+    branch_queries: int = 0
+    skill_corrections: int = 0
+    branch_corrections: int = 0
+    confident_wrong_skills: int = 0
+    confident_wrong_branches: int = 0
+    wrong_skill_answers: int = 0
+    wrong_branch_answers: int = 0
+    plan: list[tuple[str, str | None]] = dataclasses.field(default_factory=list)
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.steps)
+
+    @property
+    def human_inputs(self) -> int:
+        """Queries plus corrections."""
+        return self.network_queries + self.branch_queries + self.skill_corrections + self.branch_corrections
+
+    @property
+    def lowest_confidence(self) -> float:
+        return min((s.lowest_confidence for s in self.steps), default=math.nan)
+
+    @property
+    def decision_times_s(self) -> list[float]:
+        return [s.decision_time_s for s in self.steps]
+
+    @property
+    def refit_times_s(self) -> list[float]:
+        return [s.refit_time_s for s in self.steps]
+
+    def to_dict(self) -> dict:
+        out = dataclasses.asdict(self)
+        out.update(
+            n_steps=self.n_steps,
+            human_inputs=self.human_inputs,
+            lowest_confidence=self.lowest_confidence,
+        )
+        return out
+
+
+def build_branch_selectors(
+    skills: Mapping[str, SkillSpec],
+    demos: Mapping[str, Sequence[tuple[State, str]]],
+    feature: FeatureExtractor,
+    selector_factory: Callable[[SkillSpec], Selector] | None = None,
+) -> dict[str, Selector]:
+    """One branch selector per skill, fitted to the demonstrations' ``(start state, branch)`` pairs.
+
+    Args:
+        skills: name -> SkillSpec; every skill gets a selector over its declared branches.
+        demos: skill -> list of (state at the start of a demo, its branch label).
+        feature: the branch feature ``v`` (e.g. RelativeFrameChain), called ``feature(state, spec)``.
+        selector_factory: ``spec -> Selector`` (default ``LogisticSelector(spec.branches)``).
+    """
+    factory = selector_factory or (lambda spec: LogisticSelector(spec.branches))
+    unknown = set(demos) - set(skills)
+    if unknown:
+        raise GtnInputError(f"demos: skills {sorted(unknown)} are not in skills {sorted(skills)}")
+    out: dict[str, Selector] = {}
+    for name, spec in skills.items():
+        sel = factory(spec)
+        for i, (state, branch) in enumerate(demos.get(name, ())):
+            if branch not in spec.branches:
+                raise GtnInputError(f"demos[{name!r}][{i}]: branch {branch!r} not in {list(spec.branches)}")
+            sel.add_sample(state if sel.needs_state else feature(state, spec), branch, refit=False)
+        if sel.n_samples:
+            sel.refit()
+        out[name] = sel
+    return out
+
+
+class Coordinator:
+    """Alg. 1. See the module docstring.
+
+    Args:
+        skills: name -> SkillSpec.
+        gtn: the network (possibly empty).
+        branch_selectors: skill -> selector (see :func:`build_branch_selectors`).
+        branch_feature: ``v(state, spec)`` for the branch selectors.
+        operator: answers queries (and may correct).
+        execute_skill: ``(skill, branch, state) -> ExecutionOutcome``.
+        is_solved: ``(state, goal) -> bool``.
+        ground_truth: ``(state, goal) -> (skill, branch) | None`` for counting wrong decisions.
+        config: :class:`CoordinatorConfig`.
+        journal: if given, every taught answer is journaled before it is acted on, and checkpoints are
+            written (one right away).
+    """
+
+    def __init__(
+        self,
+        skills: Mapping[str, SkillSpec],
+        gtn: GeometricTaskNetwork,
+        branch_selectors: Mapping[str, Selector],
+        branch_feature: FeatureExtractor,
+        operator: Operator,
+        execute_skill: ExecuteSkill,
+        is_solved: Callable[[State, State], bool],
+        ground_truth: GroundTruth | None = None,
+        config: CoordinatorConfig | None = None,
+        journal: Journal | None = None,
+    ) -> None:
+        self.skills = dict(skills)
+        missing = [s for s in self.skills if s not in branch_selectors]
+        if missing:
+            raise GtnInputError(f"branch_selectors: missing selectors for skills {missing}")
+        self.gtn = gtn
+        self.branch_selectors = dict(branch_selectors)
+        self.branch_feature = branch_feature
+        self.operator = operator
+        self.execute_skill = execute_skill
+        self.is_solved = is_solved
+        self.ground_truth = ground_truth
+        self.config = config or CoordinatorConfig()
+        self.journal = journal
+        self.episodes_run = 0
+        if journal is not None and not journal.checkpoint_path.exists():
+            self.checkpoint()
+
+    @classmethod
+    def for_application(
+        cls, application: Any, gtn, branch_selectors, branch_feature, operator, execute_skill, **kw
+    ):
+        """Wire ``skills``, ``is_solved`` and ``ground_truth`` from an Application."""
+        kw.setdefault("ground_truth", application.expert_decision)
+        return cls(
+            application.skills,
+            gtn,
+            branch_selectors,
+            branch_feature,
+            operator,
+            execute_skill,
+            application.is_solved,
+            **kw,
+        )
+
+    # ------------------------------------------------------------ helpers
+    def checkpoint(self, meta: Mapping[str, Any] | None = None) -> None:
+        if self.journal is not None:
+            self.journal.checkpoint(
+                self.gtn, self.branch_selectors, {"episodes_run": self.episodes_run, **(meta or {})}
+            )
+
+    def _journal(self, **rec: Any) -> None:
+        if self.journal is not None:
+            self.journal.append(rec)
+
+    def _truth(self, state: State, goal: State) -> tuple[str | None, str | None] | None:
+        if self.ground_truth is None:
+            return None
+        d = self.ground_truth(state, goal)
+        return (STOP, None) if d is None else (d[0], d[1])
+
+    def _why_ask(self, sel: Selector, probs: Mapping[str, float], x: Any, rho: float) -> tuple[str, float]:
+        if not probs:
+            return "no_edges", math.inf
+        if max(probs.values()) <= rho:
+            return "low_confidence", math.nan
+        if sel.n_samples < self.config.min_samples:
+            return "few_samples", math.nan
+        if self.config.novelty_threshold is not None:
+            nov = sel.novelty(x)
+            if nov > self.config.novelty_threshold:
+                return "novel", nov
+            return "confident", nov
+        return "confident", math.nan
+
+    def _validate_skill(self, answer: str) -> str:
+        if answer != STOP and answer not in self.skills:
+            raise GtnInputError(f"operator answer: unknown skill {answer!r}; valid: {[*self.skills, STOP]}")
+        return answer
+
+    def _validate_branch(self, skill: str, answer: str) -> str:
+        if answer not in self.skills[skill].branches:
+            raise GtnInputError(
+                f"operator answer: skill {skill!r} has no branch {answer!r}; valid: "
+                f"{list(self.skills[skill].branches)}"
+            )
+        return answer
+
+    # ------------------------------------------------------------- episode
+    def run_instance(self, instance: TaskInstance, episode: int | None = None) -> EpisodeResult:
+        return self.run_episode(instance.initial, instance.goal, episode)
+
+    def run_episode(self, initial: State, goal: State, episode: int | None = None) -> EpisodeResult:
+        """Solve one task ``(initial, goal)`` with the operator in the loop; see the module docstring."""
+        cfg = self.config
+        learn = not cfg.frozen
+        ep = self.episodes_run if episode is None else int(episode)
+        res = EpisodeResult(episode=ep, success=False, reason="max_steps", frozen=cfg.frozen, steps=[])
+        node, state = START, initial
+        for step in range(cfg.max_steps + 1):
+            if self.is_solved(state, goal):
+                res.reason, res.success = "solved", True
+                if learn and cfg.learn_stop and node != START:
+                    h = self.gtn.edge_feature(node, state, goal)
+                    self._journal(
+                        episode=ep,
+                        step=step,
+                        kind="stop",
+                        node=node,
+                        skill=None,
+                        answer=STOP,
+                        features=h,
+                        state=state,
+                        candidates=None,
+                        human=False,
+                        learn=True,
+                    )
+                    self.gtn.add_sample(node, h, STOP)
+                break
+            if step == cfg.max_steps:
+                break
+            self.operator.on_step(ep, step)
+            truth = self._truth(state, goal)
+            refit_t = 0.0
+
+            # ---- ExUpGtn: next skill
+            t0 = time.perf_counter()
+            probs, h = self.gtn.edge_probabilities(node, state, goal)
+            if h is None:
+                h = self.gtn.edge_feature(node, state, goal)
+            esel = self.gtn.selector(node)
+            edge_reason, edge_nov = self._why_ask(esel, probs, h, cfg.rho_edge)
+            decision_t = time.perf_counter() - t0
+            edge_conf = max(probs.values()) if probs else 0.0
+            skill_corrected = False
+            if edge_reason != "confident":
+                skill = self._validate_skill(self.operator.choose_skill(state, goal, probs))
+                res.network_queries += 1
+                if truth is not None and skill != truth[0]:
+                    res.wrong_skill_answers += 1
+                self._journal(
+                    episode=ep,
+                    step=step,
+                    kind="skill",
+                    node=node,
+                    skill=None,
+                    answer=skill,
+                    features=h,
+                    state=state,
+                    candidates=probs,
+                    human=True,
+                    learn=learn,
+                )
+                if learn:
+                    t1 = time.perf_counter()
+                    self.gtn.add_sample(node, h, skill)
+                    refit_t += time.perf_counter() - t1
+            else:
+                skill = max(probs, key=lambda k: probs[k])
+                if truth is not None and skill != truth[0]:
+                    res.confident_wrong_skills += 1
+                fix = self.operator.correct("skill", state, goal, skill, probs)
+                if fix is not None and fix != skill:
+                    skill = self._validate_skill(fix)
+                    skill_corrected = True
+                    res.skill_corrections += 1
+                    self._journal(
+                        episode=ep,
+                        step=step,
+                        kind="correct_skill",
+                        node=node,
+                        skill=None,
+                        answer=skill,
+                        features=h,
+                        state=state,
+                        candidates=probs,
+                        human=True,
+                        learn=learn,
+                    )
+                    if learn:
+                        t1 = time.perf_counter()
+                        self.gtn.add_sample(node, h, skill)
+                        refit_t += time.perf_counter() - t1
+            skill_ok = None if truth is None else skill == truth[0]
+            if skill == STOP:
+                res.reason = "stop"
+                res.steps.append(
+                    StepRecord(
+                        step,
+                        node,
+                        STOP,
+                        None,
+                        edge_conf,
+                        1.0,
+                        edge_reason,
+                        None,
+                        edge_nov,
+                        math.nan,
+                        edge_reason != "confident",
+                        False,
+                        skill_corrected,
+                        skill_correct=skill_ok,
+                        decision_time_s=decision_t,
+                        refit_time_s=refit_t,
+                    )
+                )
+                break
+
+            # ---- ExUpBrs: branch of the chosen skill
+            spec = self.skills[skill]
+            bsel = self.branch_selectors[skill]
+            branch_corrected = False
+            t0 = time.perf_counter()
+            if len(spec.branches) == 1:
+                branch, x, branch_reason, branch_nov = spec.branches[0], None, "single_branch", math.nan
+                bprobs = {branch: 1.0}
+            else:
+                x = state if bsel.needs_state else self.branch_feature(state, spec)
+                p = bsel.predict_proba(x)
+                bprobs = {
+                    b: float(p[bsel.classes.index(b)]) if b in bsel.classes else 0.0 for b in spec.branches
+                }
+                branch_reason, branch_nov = self._why_ask(bsel, bprobs, x, cfg.rho_branch)
+                branch = max(bprobs, key=lambda k: bprobs[k])
+            decision_t += time.perf_counter() - t0
+            branch_conf = max(bprobs.values()) if bprobs else 0.0
+            btruth = truth[1] if truth is not None and truth[0] == skill else None
+            if branch_reason not in ("confident", "single_branch"):
+                branch = self._validate_branch(skill, self.operator.choose_branch(skill, state, goal, bprobs))
+                res.branch_queries += 1
+                if btruth is not None and branch != btruth:
+                    res.wrong_branch_answers += 1
+                self._learn_branch(ep, step, "branch", skill, branch, x, state, bprobs, learn)
+                if learn:
+                    t1 = time.perf_counter()
+                    self._add_branch(bsel, x, branch)
+                    refit_t += time.perf_counter() - t1
+            elif branch_reason == "confident":
+                if btruth is not None and branch != btruth:
+                    res.confident_wrong_branches += 1
+                fix = self.operator.correct("branch", state, goal, branch, bprobs, skill=skill)
+                if fix is not None and fix != branch:
+                    branch = self._validate_branch(skill, fix)
+                    branch_corrected = True
+                    res.branch_corrections += 1
+                    self._learn_branch(ep, step, "correct_branch", skill, branch, x, state, bprobs, learn)
+                    if learn:
+                        t1 = time.perf_counter()
+                        self._add_branch(bsel, x, branch)
+                        refit_t += time.perf_counter() - t1
+            branch_ok = None if btruth is None else branch == btruth
+
+            # ---- execute and observe
+            outcome = self.execute_skill(skill, branch, state)
+            res.plan.append((skill, branch))
+            res.steps.append(
+                StepRecord(
+                    step,
+                    node,
+                    skill,
+                    branch,
+                    edge_conf,
+                    branch_conf,
+                    edge_reason,
+                    branch_reason,
+                    edge_nov,
+                    branch_nov,
+                    edge_reason != "confident",
+                    branch_reason not in ("confident", "single_branch"),
+                    skill_corrected,
+                    branch_corrected,
+                    skill_ok,
+                    branch_ok,
+                    decision_t,
+                    refit_t,
+                    bool(outcome.aborted),
+                )
+            )
+            state, node = outcome.final_state, skill
+
+        self.episodes_run += 1
+        self._journal(
+            episode=ep,
+            step=len(res.steps),
+            kind="episode_end",
+            node=None,
+            skill=None,
+            answer=None,
+            features=None,
+            state=None,
+            candidates=None,
+            human=False,
+            learn=False,
+            success=res.success,
+            reason=res.reason,
+        )
+        if self.journal is not None and learn and self.episodes_run % self.config.checkpoint_every == 0:
+            self.checkpoint()
+        return res
+
+    def _add_branch(self, sel: Selector, x: Any, branch: str) -> None:
+        sel.add_sample(x, branch)
+
+    def _learn_branch(self, ep, step, kind, skill, branch, x, state, probs, learn) -> None:
+        feats = None if x is None or isinstance(x, State) else x
+        self._journal(
+            episode=ep,
+            step=step,
+            kind=kind,
+            node=None,
+            skill=skill,
+            answer=branch,
+            features=feats,
+            state=state,
+            candidates=probs,
+            human=True,
+            learn=learn,
+        )
+
+    def run(self, instances: Sequence[TaskInstance]) -> list[EpisodeResult]:
+        return [self.run_instance(inst) for inst in instances]

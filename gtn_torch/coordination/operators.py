@@ -1,0 +1,348 @@
+"""Operators: who answers the coordinator's queries (a simulated expert, a person, a journal).
+
+Answers are plain names: a skill (or ``"stop"``) for the network, a branch for a skill. ``correct``
+is the correction channel: called after a *confident* decision, it returns a different answer to
+override it, or None to let it stand.
+"""
+
+from __future__ import annotations
+
+import abc
+import difflib
+import random
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TextIO
+
+from gtn_torch.errors import GtnInputError
+from gtn_torch.state import State
+
+STOP = "stop"
+
+
+class OperatorAborted(RuntimeError):
+    """The operator ended the session (end of input, ``quit``, or a replay that ran out)."""
+
+
+class Operator(abc.ABC):
+    """Answers queries. ``candidates`` maps the known options to the selector's probabilities."""
+
+    is_human = False
+
+    @abc.abstractmethod
+    def choose_skill(self, state: State, goal: State, candidates: Mapping[str, float]) -> str:
+        """The next skill, or ``"stop"``."""
+
+    @abc.abstractmethod
+    def choose_branch(self, skill: str, state: State, goal: State, candidates: Mapping[str, float]) -> str:
+        """The branch of ``skill`` to execute from ``state``."""
+
+    def correct(
+        self,
+        kind: str,
+        state: State,
+        goal: State,
+        decision: str,
+        candidates: Mapping[str, float],
+        skill: str | None = None,
+    ) -> str | None:
+        """Override a confident decision (``kind`` is ``"skill"`` or ``"branch"``); None keeps it."""
+        return None
+
+    def on_step(self, episode: int, step: int) -> None:  # noqa: B027 - optional hook
+        """Told before each step (replay and terminal operators use it)."""
+
+
+# --------------------------------------------------------------------- simulated
+class SimulatedOperator(Operator):
+    """Noise-free expert: answers with ``application.expert_decision(state, goal)``.
+
+    A branch asked for a skill that is not the expert's next skill (after a wrong skill decision) is
+    answered with the most probable candidate, else the skill's first branch.
+    """
+
+    def __init__(self, application: Any) -> None:
+        self.application = application
+
+    def truth(self, state: State, goal: State) -> tuple[str, str] | None:
+        return self.application.expert_decision(state, goal)
+
+    def choose_skill(self, state: State, goal: State, candidates: Mapping[str, float]) -> str:
+        d = self.truth(state, goal)
+        return STOP if d is None else d[0]
+
+    def choose_branch(self, skill: str, state: State, goal: State, candidates: Mapping[str, float]) -> str:
+        d = self.truth(state, goal)
+        if d is not None and d[0] == skill:
+            return d[1]
+        if candidates:
+            return max(candidates, key=lambda k: candidates[k])
+        return self.application.skills[skill].branches[0]
+
+
+class NoisyOperator(SimulatedOperator):
+    """Expert answers, each replaced with probability ``epsilon`` by a uniformly drawn wrong option
+    (another skill or ``stop``; another branch of the skill)."""
+
+    def __init__(self, application: Any, epsilon: float, rng: random.Random | int | None = None) -> None:
+        super().__init__(application)
+        if not 0.0 <= epsilon <= 1.0:
+            raise GtnInputError(f"epsilon: expected a probability in [0, 1], got {epsilon}")
+        self.epsilon = float(epsilon)
+        self.rng = rng if isinstance(rng, random.Random) else random.Random(rng)
+        self.wrong_answers = 0
+
+    def _maybe_wrong(self, truth: str, options: list[str]) -> str:
+        others = [o for o in options if o != truth]
+        if others and self.rng.random() < self.epsilon:
+            self.wrong_answers += 1
+            return self.rng.choice(others)
+        return truth
+
+    def choose_skill(self, state: State, goal: State, candidates: Mapping[str, float]) -> str:
+        return self._maybe_wrong(
+            super().choose_skill(state, goal, candidates), [*self.application.skills, STOP]
+        )
+
+    def choose_branch(self, skill: str, state: State, goal: State, candidates: Mapping[str, float]) -> str:
+        truth = super().choose_branch(skill, state, goal, candidates)
+        return self._maybe_wrong(truth, list(self.application.skills[skill].branches))
+
+
+class CorrectiveOperator(NoisyOperator):
+    """Expert who also watches confident decisions and overrides the wrong ones (``epsilon`` noise on
+    query answers, default 0; corrections are always right)."""
+
+    def __init__(
+        self, application: Any, epsilon: float = 0.0, rng: random.Random | int | None = None
+    ) -> None:
+        super().__init__(application, epsilon, rng)
+
+    def correct(self, kind, state, goal, decision, candidates, skill=None):
+        d = self.truth(state, goal)
+        if kind == "skill":
+            right = STOP if d is None else d[0]
+            return right if decision != right else None
+        if kind == "branch":
+            if d is None or d[0] != skill:
+                return None  # the branch of a skill the expert would not run has no ground truth
+            return d[1] if decision != d[1] else None
+        raise GtnInputError(f"kind: expected 'skill' or 'branch', got {kind!r}")
+
+
+# ---------------------------------------------------------------------- terminal
+def _fmt_pose(p) -> str:
+    v = [float(x) for x in p]
+    pos = f"pos ({v[0]:+.3f}, {v[1]:+.3f}, {v[2]:+.3f})"
+    return pos + f"  quat ({v[3]:+.2f}, {v[4]:+.2f}, {v[5]:+.2f}, {v[6]:+.2f})"
+
+
+def state_summary(state: State, goal: State | None = None) -> str:
+    """Short text: gripper, objects (current -> goal position), facts."""
+    lines = [f"  robot   {_fmt_pose(state.ee_pose)}  gripper {state.gripper:.2f}"]
+    for name, pose in state.objects.items():
+        line = f"  {name:<8}{_fmt_pose(pose)}"
+        if goal is not None and name in goal.objects:
+            g = goal.objects[name]
+            line += f"   goal pos ({float(g[0]):+.3f}, {float(g[1]):+.3f}, {float(g[2]):+.3f})"
+        lines.append(line)
+    if state.facts:
+        lines.append("  facts   " + ", ".join(f"{k}={v}" for k, v in state.facts.items()))
+    if goal is not None and goal.facts:
+        lines.append("  goal    " + ", ".join(f"{k}={v}" for k, v in goal.facts.items()))
+    return "\n".join(lines)
+
+
+class TerminalOperator(Operator):
+    """A person at a text terminal.
+
+    Each query shows a state summary and the numbered options: the selector's candidates first (by
+    probability), then every other valid option. The answer may be a name, a number, or Enter for
+    the suggestion (the most probable candidate). ``?`` / ``help`` lists the options; a typo is
+    answered with a hint and the question is asked again. ``quit`` or end of input raises
+    :class:`OperatorAborted` (the journal already holds every earlier answer, so a session can be
+    resumed). With ``confirm_confident=True`` confident decisions are shown too and may be overridden
+    (the correction channel); Enter keeps them.
+
+    Args:
+        skills: skill name -> SkillSpec (the valid skills and their branches).
+        input_stream, output_stream: text streams (``sys.stdin`` / ``sys.stdout`` by default).
+        confirm_confident: ask for a confirmation of confident decisions.
+        max_attempts: invalid answers tolerated per question before aborting.
+    """
+
+    is_human = True
+
+    def __init__(
+        self,
+        skills: Mapping[str, Any],
+        input_stream: TextIO | None = None,
+        output_stream: TextIO | None = None,
+        confirm_confident: bool = False,
+        max_attempts: int = 20,
+    ) -> None:
+        self.skills = dict(skills)
+        self.input = input_stream if input_stream is not None else sys.stdin
+        self.output = output_stream if output_stream is not None else sys.stdout
+        self.confirm_confident = bool(confirm_confident)
+        self.max_attempts = int(max_attempts)
+        self._where = ""
+
+    def on_step(self, episode: int, step: int) -> None:
+        self._where = f"[episode {episode}, step {step}] "
+
+    def _print(self, text: str = "") -> None:
+        self.output.write(text + "\n")
+        self.output.flush()
+
+    def _readline(self) -> str:
+        line = self.input.readline()
+        if line == "":  # EOF: a closed terminal or the end of a piped script
+            self._print("\nend of input: stopping (answers so far are in the journal)")
+            raise OperatorAborted("operator input ended (EOF)")
+        return line.strip()
+
+    def _ask(
+        self,
+        question: str,
+        state: State,
+        goal: State | None,
+        candidates: Mapping[str, float],
+        options: list[str],
+        suggestion: str | None,
+        allow_keep: bool = False,
+    ) -> str | None:
+        ordered = sorted(candidates, key=lambda k: -candidates[k])
+        listing = ordered + [o for o in options if o not in candidates]
+        self._print(f"{self._where}{question}")
+        self._print(state_summary(state, goal))
+        self._show(listing, candidates, suggestion)
+        for _ in range(self.max_attempts):
+            prompt = "answer (name, number, Enter = " + (f"'{suggestion}'" if suggestion else "no default")
+            self.output.write(prompt + ", ? = help): ")
+            self.output.flush()
+            ans = self._readline()
+            if ans == "":
+                if suggestion is not None:
+                    return None if allow_keep else suggestion
+                self._print("there is no suggestion here: type a name or a number")
+                continue
+            low = ans.lower()
+            if low in ("?", "help", "h"):
+                self._print("options: " + ", ".join(listing))
+                self._show(listing, candidates, suggestion)
+                continue
+            if low in ("q", "quit", "exit", "abort"):
+                raise OperatorAborted("operator quit")
+            if ans.isdigit():
+                k = int(ans)
+                if 1 <= k <= len(listing):
+                    choice = listing[k - 1]
+                    return None if (allow_keep and choice == suggestion) else choice
+                self._print(f"no option number {k}: choose 1..{len(listing)}")
+                continue
+            matches = [o for o in listing if o.lower() == low]
+            if matches:
+                return None if (allow_keep and matches[0] == suggestion) else matches[0]
+            close = difflib.get_close_matches(low, [o.lower() for o in listing], n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            self._print(f"unknown answer {ans!r}{hint} (type ? for the options)")
+        raise OperatorAborted(f"no valid answer after {self.max_attempts} attempts")
+
+    def _show(self, listing: list[str], candidates: Mapping[str, float], suggestion: str | None) -> None:
+        for i, name in enumerate(listing, 1):
+            p = f"{candidates[name]:.2f}" if name in candidates else "  - "
+            mark = "  <- suggestion" if name == suggestion else ""
+            self._print(f"  {i:>2}. {name:<16} p={p}{mark}")
+
+    def choose_skill(self, state: State, goal: State, candidates: Mapping[str, float]) -> str:
+        sugg = max(candidates, key=lambda k: candidates[k]) if candidates else None
+        return self._ask("Which skill next?", state, goal, candidates, [*self.skills, STOP], sugg)
+
+    def choose_branch(self, skill: str, state: State, goal: State, candidates: Mapping[str, float]) -> str:
+        sugg = max(candidates, key=lambda k: candidates[k]) if candidates else None
+        branches = list(self.skills[skill].branches) if skill in self.skills else list(candidates)
+        return self._ask(f"Which branch of {skill!r}?", state, goal, candidates, branches, sugg)
+
+    def correct(self, kind, state, goal, decision, candidates, skill=None):
+        if not self.confirm_confident:
+            return None
+        if kind == "skill":
+            options = [*self.skills, STOP]
+            question = f"The network chose skill {decision!r}. Enter keeps it, or give another:"
+        else:
+            options = list(self.skills[skill].branches) if skill in self.skills else list(candidates)
+            question = (
+                f"The branch selector chose {decision!r} for {skill!r}. Enter keeps it, or give another:"
+            )
+        return self._ask(question, state, goal, candidates, options, decision, allow_keep=True)
+
+
+# ------------------------------------------------------------------------ replay
+class ReplayOperator(Operator):
+    """Replays the human answers of a journal file in order (``human: true`` lines).
+
+    Queries must come in the journal's order and kind; a mismatch raises :class:`GtnInputError`
+    naming the line. When the answers run out, ``fallback`` answers (if given) or
+    :class:`OperatorAborted` is raised.
+    """
+
+    def __init__(self, path: str | Path, fallback: Operator | None = None) -> None:
+        from gtn_torch.coordination.journal import read_journal
+
+        self.path = Path(path)
+        self.lines = [r for r in read_journal(self.path) if r.get("human")]
+        self.pos = 0
+        self.fallback = fallback
+        self.episode = None
+        self.step = None
+
+    def on_step(self, episode: int, step: int) -> None:
+        self.episode, self.step = episode, step
+        if self.fallback is not None:
+            self.fallback.on_step(episode, step)
+
+    def _next(self, kind: str) -> str | None:
+        if self.pos >= len(self.lines):
+            return None
+        rec = self.lines[self.pos]
+        if rec.get("kind") != kind:
+            raise GtnInputError(
+                f"{self.path}: journal answer {self.pos} is of kind {rec.get('kind')!r} (episode "
+                f"{rec.get('episode')}, step {rec.get('step')}), but the coordinator asks for {kind!r}"
+            )
+        self.pos += 1
+        return rec["answer"]
+
+    def remaining(self) -> int:
+        return len(self.lines) - self.pos
+
+    def choose_skill(self, state, goal, candidates):
+        ans = self._next("skill")
+        if ans is None:
+            if self.fallback is None:
+                raise OperatorAborted(f"{self.path}: no more journal answers to replay")
+            return self.fallback.choose_skill(state, goal, candidates)
+        return ans
+
+    def choose_branch(self, skill, state, goal, candidates):
+        ans = self._next("branch")
+        if ans is None:
+            if self.fallback is None:
+                raise OperatorAborted(f"{self.path}: no more journal answers to replay")
+            return self.fallback.choose_branch(skill, state, goal, candidates)
+        return ans
+
+    def correct(self, kind, state, goal, decision, candidates, skill=None):
+        if self.pos < len(self.lines):
+            rec = self.lines[self.pos]
+            if rec.get("kind") == f"correct_{kind}" and (
+                self.episode is None or (rec.get("episode") == self.episode and rec.get("step") == self.step)
+            ):
+                self.pos += 1
+                return rec["answer"]
+            return None
+        if self.fallback is not None:
+            return self.fallback.correct(kind, state, goal, decision, candidates, skill)
+        return None

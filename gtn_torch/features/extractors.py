@@ -1,0 +1,377 @@
+"""Feature extractors for the branch and edge selectors (paper eqs. 4 and 8).
+
+All features are float64 vectors of fixed size per skill / node.
+
+Orientation encoding (documented once, used everywhere here):
+
+* ``rotation="quat"``: a relative orientation is the unit quaternion ``q_ij = q_i^* ⊗ q_j`` (wxyz),
+  i.e. the orientation of frame ``j`` expressed in frame ``i`` (body convention, as in
+  ``docs/design.md``). Because ``q`` and ``-q`` are the same rotation the sign is fixed to
+  ``w >= 0``; 4 numbers.
+* ``rotation="logmap"``: the rotation vector ``Log(q_ij)`` (axis * angle, radians, angle in
+  ``[0, pi]`` after the ``w >= 0`` canonicalisation); 3 numbers (the ablation of algorithm.md §3).
+
+A relative translation ``b_ij = R(q_i)^T (p_j - p_i)`` is the position of frame ``j`` in frame ``i``
+(3 numbers). Facts are appended as numbers by a :class:`FactEncoder` with a declared schema.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+from pytorch_kinematics.transforms import (
+    quaternion_apply,
+    quaternion_invert,
+    quaternion_raw_multiply,
+    quaternion_to_axis_angle,
+    standardize_quaternion,
+)
+
+from gtn_torch.errors import GtnInputError
+from gtn_torch.skills.spec import SkillSpec
+from gtn_torch.state import State
+
+ROTATIONS = ("quat", "logmap")
+
+
+def _check_rotation(rotation: str) -> str:
+    if rotation not in ROTATIONS:
+        raise GtnInputError(f"rotation: expected one of {ROTATIONS}, got {rotation!r}")
+    return rotation
+
+
+def encode_rotation(q: torch.Tensor, rotation: str) -> torch.Tensor:
+    """Encode unit quaternions ``q: (..., 4)`` wxyz as ``(..., 4)`` (``w >= 0``) or ``(..., 3)`` log-map."""
+    q = standardize_quaternion(q / q.norm(dim=-1, keepdim=True))
+    if rotation == "quat":
+        return q
+    return quaternion_to_axis_angle(q)
+
+
+def relative_pose(pose_i: torch.Tensor, pose_j: torch.Tensor, rotation: str = "quat") -> torch.Tensor:
+    """Relative transform from frame ``i`` to frame ``j``.
+
+    Args:
+        pose_i, pose_j: (..., 7) poses ``[x, y, z, qw, qx, qy, qz]`` in the world frame.
+        rotation: ``"quat"`` or ``"logmap"`` (see module docstring).
+    Returns:
+        (..., 7) ``[R_i^T (p_j - p_i), q_i^* ⊗ q_j]`` (w >= 0) or (..., 6) with the log-map.
+    """
+    qi_inv = quaternion_invert(pose_i[..., 3:])
+    b = quaternion_apply(qi_inv, pose_j[..., :3] - pose_i[..., :3])
+    q = quaternion_raw_multiply(qi_inv, pose_j[..., 3:])
+    return torch.cat([b, encode_rotation(q, rotation)], dim=-1)
+
+
+def rotation_dim(rotation: str) -> int:
+    return 4 if _check_rotation(rotation) == "quat" else 3
+
+
+class FactEncoder:
+    """Discrete facts as numbers, by a declared schema (dict order is the feature order).
+
+    ``schema[name]`` is ``"bool"`` (one number, 1/0), ``"number"`` (the value itself) or a sequence of
+    categories (one-hot over the declared vocabulary). A fact missing from the state encodes as 0
+    (all zeros for a categorical one), i.e. "not known yet". An undeclared value raises.
+    """
+
+    def __init__(self, schema: Mapping[str, Any] | None = None) -> None:
+        self.schema: dict[str, Any] = {}
+        for name, kind in (schema or {}).items():
+            if kind in ("bool", "number"):
+                self.schema[str(name)] = kind
+            elif isinstance(kind, Sequence) and not isinstance(kind, str) and len(kind) > 0:
+                vocab = [str(v) for v in kind]
+                if len(set(vocab)) != len(vocab):
+                    raise GtnInputError(f"fact schema {name!r}: duplicate categories {vocab}")
+                self.schema[str(name)] = vocab
+            else:
+                raise GtnInputError(
+                    f"fact schema {name!r}: expected 'bool', 'number' or a non-empty list of categories, "
+                    f"got {kind!r}"
+                )
+
+    @property
+    def dim(self) -> int:
+        return sum(len(k) if isinstance(k, list) else 1 for k in self.schema.values())
+
+    def __call__(self, facts: Mapping[str, Any]) -> torch.Tensor:
+        """(dim,) float64 encoding of ``facts``."""
+        out: list[float] = []
+        for name, kind in self.schema.items():
+            value = facts.get(name)
+            if isinstance(kind, list):
+                one_hot = [0.0] * len(kind)
+                if value is not None:
+                    if str(value) not in kind:
+                        raise GtnInputError(f"fact {name!r}: value {value!r} is not in its vocabulary {kind}")
+                    one_hot[kind.index(str(value))] = 1.0
+                out.extend(one_hot)
+            elif value is None:
+                out.append(0.0)
+            elif kind == "bool":
+                out.append(1.0 if bool(value) else 0.0)
+            else:
+                try:
+                    out.append(float(value))
+                except (TypeError, ValueError):
+                    raise GtnInputError(f"fact {name!r}: expected a number, got {value!r}") from None
+        return torch.tensor(out, dtype=torch.float64)
+
+    def config(self) -> dict:
+        return dict(self.schema)
+
+
+def _objects_of(
+    skill_or_node: SkillSpec | str, objects_by_node: Mapping[str, Sequence[str]]
+) -> tuple[str, ...]:
+    if isinstance(skill_or_node, SkillSpec):
+        return skill_or_node.objects
+    try:
+        return tuple(objects_by_node[skill_or_node])
+    except KeyError:
+        raise GtnInputError(
+            f"skill_or_node: unknown node {skill_or_node!r}; known nodes are {sorted(objects_by_node)}"
+        ) from None
+
+
+def _check_state(state: Any, name: str) -> State:
+    if not isinstance(state, State):
+        raise GtnInputError(f"{name}: expected a gtn_torch.state.State, got {type(state).__name__}")
+    return state
+
+
+class FeatureExtractor(abc.ABC):
+    """A map ``(state, skill or node, goal) -> (d,)`` float64 feature vector.
+
+    ``dim(skill_or_node)`` gives ``d``; ``config()`` and :func:`extractor_from_config` rebuild an equal
+    extractor from JSON (used by checkpoints).
+    """
+
+    name: str = "base"
+
+    @abc.abstractmethod
+    def __call__(
+        self, state: State, skill_or_node: SkillSpec | str, goal: State | None = None
+    ) -> torch.Tensor:
+        """(d,) float64 feature."""
+
+    @abc.abstractmethod
+    def dim(self, skill_or_node: SkillSpec | str) -> int:
+        """Feature size for this skill / node."""
+
+    @abc.abstractmethod
+    def config(self) -> dict:
+        """JSON-serialisable constructor arguments plus ``"type"``."""
+
+
+class RelativeFrameChain(FeatureExtractor):
+    """Branch-selector feature ``v = (F_01, ..., F_(P-1)P, facts)`` (eq. 4).
+
+    Frames: 0 = end-effector pose, then the poses of the skill's objects in ``SkillSpec.objects``
+    order. Each ``F_(i)(i+1)`` is :func:`relative_pose` (3 + 4, or 3 + 3 with ``rotation="logmap"``).
+    Facts of ``state`` follow (see :class:`FactEncoder`); optionally the gripper value.
+
+    Args:
+        skills: skill name -> SkillSpec (needed when called with a node name instead of a spec).
+        facts: fact schema for :class:`FactEncoder`.
+        rotation: ``"quat"`` | ``"logmap"``.
+        include_gripper: append the gripper value (1 number) after the chain.
+    """
+
+    name = "relative_frame_chain"
+
+    def __init__(
+        self,
+        skills: Mapping[str, SkillSpec] | None = None,
+        facts: Mapping[str, Any] | None = None,
+        rotation: str = "quat",
+        include_gripper: bool = False,
+        objects_by_node: Mapping[str, Sequence[str]] | None = None,
+    ) -> None:
+        self.rotation = _check_rotation(rotation)
+        self.facts = FactEncoder(facts)
+        self.include_gripper = bool(include_gripper)
+        self.objects_by_node: dict[str, tuple[str, ...]] = {
+            name: tuple(spec.objects) for name, spec in (skills or {}).items()
+        }
+        self.objects_by_node.update({k: tuple(v) for k, v in (objects_by_node or {}).items()})
+
+    def chain(self, state: State, objects: Sequence[str]) -> torch.Tensor:
+        """(len(objects) * (3 + rot),) chain of relative transforms between consecutive frames."""
+        frames = [state.ee_pose] + [state.object_pose(o) for o in objects]
+        if len(frames) < 2:
+            return torch.zeros(0, dtype=torch.float64)
+        poses = torch.stack(frames)  # (P+1, 7)
+        return relative_pose(poses[:-1], poses[1:], self.rotation).reshape(-1)
+
+    def __call__(
+        self, state: State, skill_or_node: SkillSpec | str, goal: State | None = None
+    ) -> torch.Tensor:
+        state = _check_state(state, "state")
+        parts = [self.chain(state, _objects_of(skill_or_node, self.objects_by_node))]
+        if self.include_gripper:
+            parts.append(torch.tensor([state.gripper], dtype=torch.float64))
+        parts.append(self.facts(state.facts))
+        return torch.cat(parts)
+
+    def dim(self, skill_or_node: SkillSpec | str) -> int:
+        n = len(_objects_of(skill_or_node, self.objects_by_node))
+        return n * (3 + rotation_dim(self.rotation)) + int(self.include_gripper) + self.facts.dim
+
+    def config(self) -> dict:
+        return {
+            "type": type(self).__name__,
+            "facts": self.facts.config(),
+            "rotation": self.rotation,
+            "include_gripper": self.include_gripper,
+            "objects_by_node": {k: list(v) for k, v in self.objects_by_node.items()},
+        }
+
+
+class EdgeFeature(FeatureExtractor):
+    """Edge-selector feature ``h = (h_tG, v_G)`` (eq. 8) for the outgoing edges of a node.
+
+    ``h_tG`` holds, for the robot and then each object of the node (``objects_by_node``), the relative
+    translation and rotation **from the current pose to the goal pose**: translation
+    ``p_G - p_t`` in the world frame (``translation="world"``, default) or ``R_t^T (p_G - p_t)``
+    (``"body"``), rotation ``q_t^* ⊗ q_G`` encoded as in the module docstring. Then the current
+    gripper value and the current facts. ``v_G`` is the :class:`RelativeFrameChain` of the goal state
+    over the same frames, followed by the goal's facts.
+
+    Virtual nodes (``"start"``) need their objects in ``objects_by_node`` (typically all objects).
+    """
+
+    name = "edge_feature"
+
+    def __init__(
+        self,
+        objects_by_node: Mapping[str, Sequence[str]],
+        facts: Mapping[str, Any] | None = None,
+        rotation: str = "quat",
+        translation: str = "world",
+    ) -> None:
+        if translation not in ("world", "body"):
+            raise GtnInputError(f"translation: expected 'world' or 'body', got {translation!r}")
+        self.translation = translation
+        self.rotation = _check_rotation(rotation)
+        self.objects_by_node = {str(k): tuple(v) for k, v in objects_by_node.items()}
+        self.facts = FactEncoder(facts)
+        self._chain = RelativeFrameChain(facts=facts, rotation=rotation, objects_by_node=self.objects_by_node)
+
+    @classmethod
+    def for_skills(
+        cls, skills: Mapping[str, SkillSpec], start_objects: Sequence[str] | None = None, **kwargs: Any
+    ) -> EdgeFeature:
+        """Objects per node from the skills; ``start`` gets ``start_objects`` (default: all objects)."""
+        objects_by_node = {name: spec.objects for name, spec in skills.items()}
+        if start_objects is None:
+            start_objects = sorted({o for spec in skills.values() for o in spec.objects})
+        objects_by_node["start"] = tuple(start_objects)
+        return cls(objects_by_node, **kwargs)
+
+    def _to_goal(self, pose_t: torch.Tensor, pose_g: torch.Tensor) -> torch.Tensor:
+        if self.translation == "body":
+            return relative_pose(pose_t, pose_g, self.rotation)
+        q = quaternion_raw_multiply(quaternion_invert(pose_t[..., 3:]), pose_g[..., 3:])
+        return torch.cat([pose_g[..., :3] - pose_t[..., :3], encode_rotation(q, self.rotation)], dim=-1)
+
+    def __call__(
+        self, state: State, skill_or_node: SkillSpec | str, goal: State | None = None
+    ) -> torch.Tensor:
+        state = _check_state(state, "state")
+        if goal is None:
+            raise GtnInputError("goal: EdgeFeature needs the goal state, got None")
+        goal = _check_state(goal, "goal")
+        objects = _objects_of(skill_or_node, self.objects_by_node)
+        cur = torch.stack([state.ee_pose] + [state.object_pose(o) for o in objects])  # (1+n, 7)
+        tgt = torch.stack([goal.ee_pose] + [goal.object_pose(o) for o in objects])
+        h_tg = self._to_goal(cur, tgt).reshape(-1)
+        v_g = self._chain(goal, skill_or_node)
+        return torch.cat(
+            [h_tg, torch.tensor([state.gripper], dtype=torch.float64), self.facts(state.facts), v_g]
+        )
+
+    def dim(self, skill_or_node: SkillSpec | str) -> int:
+        n = len(_objects_of(skill_or_node, self.objects_by_node))
+        return (
+            (n + 1) * (3 + rotation_dim(self.rotation)) + 1 + self.facts.dim + self._chain.dim(skill_or_node)
+        )
+
+    def config(self) -> dict:
+        return {
+            "type": type(self).__name__,
+            "objects_by_node": {k: list(v) for k, v in self.objects_by_node.items()},
+            "facts": self.facts.config(),
+            "rotation": self.rotation,
+            "translation": self.translation,
+        }
+
+
+class FullState(FeatureExtractor):
+    """World-frame state (the FUL ablation): ``[ee_pose (7), gripper, pose of each object (7), facts]``.
+
+    Objects are the declared ``objects`` (all objects of the application, fixed order), whatever the
+    skill; quaternions with ``w >= 0`` (or log-map). With ``with_goal=True`` (edge selectors) the same
+    vector of the goal state is appended.
+    """
+
+    name = "full_state"
+
+    def __init__(
+        self,
+        objects: Sequence[str],
+        facts: Mapping[str, Any] | None = None,
+        rotation: str = "quat",
+        with_goal: bool = False,
+    ) -> None:
+        self.objects = tuple(objects)
+        self.rotation = _check_rotation(rotation)
+        self.facts = FactEncoder(facts)
+        self.with_goal = bool(with_goal)
+
+    def _one(self, state: State) -> torch.Tensor:
+        poses = torch.stack([state.ee_pose] + [state.object_pose(o) for o in self.objects])
+        enc = torch.cat([poses[:, :3], encode_rotation(poses[:, 3:], self.rotation)], dim=-1)
+        g = torch.tensor([state.gripper], dtype=torch.float64)
+        return torch.cat([enc[:1].reshape(-1), g, enc[1:].reshape(-1), self.facts(state.facts)])
+
+    def __call__(self, state: State, skill_or_node: SkillSpec | str | None = None, goal: State | None = None):
+        parts = [self._one(_check_state(state, "state"))]
+        if self.with_goal:
+            if goal is None:
+                raise GtnInputError("goal: FullState(with_goal=True) needs the goal state, got None")
+            parts.append(self._one(_check_state(goal, "goal")))
+        return torch.cat(parts)
+
+    def dim(self, skill_or_node: SkillSpec | str | None = None) -> int:
+        one = (1 + len(self.objects)) * (3 + rotation_dim(self.rotation)) + 1 + self.facts.dim
+        return one * (2 if self.with_goal else 1)
+
+    def config(self) -> dict:
+        return {
+            "type": type(self).__name__,
+            "objects": list(self.objects),
+            "facts": self.facts.config(),
+            "rotation": self.rotation,
+            "with_goal": self.with_goal,
+        }
+
+
+EXTRACTORS: dict[str, type[FeatureExtractor]] = {
+    "RelativeFrameChain": RelativeFrameChain,
+    "EdgeFeature": EdgeFeature,
+    "FullState": FullState,
+}
+
+
+def extractor_from_config(config: Mapping[str, Any]) -> FeatureExtractor:
+    """Rebuild an extractor from its :meth:`FeatureExtractor.config`."""
+    config = dict(config)
+    kind = config.pop("type", None)
+    if kind not in EXTRACTORS:
+        raise GtnInputError(f"feature config 'type': expected one of {sorted(EXTRACTORS)}, got {kind!r}")
+    return EXTRACTORS[kind](**config)

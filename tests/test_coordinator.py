@@ -1,0 +1,386 @@
+"""Coordinator (Alg. 1) on a toy rule-based world (a test double for the coordination logic).
+
+The toy world has a cap, a peg and a pallet. Skills: ``pick`` (branch ``left``/``right`` by the
+side of the cap relative to the gripper; the wrong branch misses), ``re_orient`` (a lying cap
+stands up), ``attach`` (a standing held cap onto the peg) and ``drop`` (a held cap into the pallet).
+The goal puts the cap on the peg (standing) or into the pallet (as it lies). Executing a skill
+changes the state by rule; the expert decision is the ground-truth next (skill, branch).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import pytest
+import torch
+
+from gtn_torch.backends.base import ExecutionOutcome, TaskInstance
+from gtn_torch.coordination import (
+    STOP,
+    Coordinator,
+    CoordinatorConfig,
+    CorrectiveOperator,
+    GeometricTaskNetwork,
+    NoisyOperator,
+    Operator,
+    SimulatedOperator,
+    build_branch_selectors,
+)
+from gtn_torch.features import EdgeFeature, RelativeFrameChain
+from gtn_torch.skills.spec import SkillSpec
+from gtn_torch.state import State
+
+UP = [1.0, 0.0, 0.0, 0.0]
+LYING = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]
+PEG = (0.55, 0.40, 0.02)
+PALLET = (0.55, -0.40, 0.02)
+
+
+def _pose(pos, quat) -> list[float]:
+    return [float(v) for v in pos] + [float(v) for v in quat]
+
+
+class ToyApp:
+    """Implements the Application methods the coordination layer uses, by rules (no physics)."""
+
+    name = "toy"
+    skills = {
+        "pick": SkillSpec("pick", ("cap",), ("left", "right")),
+        "re_orient": SkillSpec("re_orient", ("cap",)),
+        "attach": SkillSpec("attach", ("cap", "peg")),
+        "drop": SkillSpec("drop", ("cap", "pallet")),
+    }
+    fact_schema = {"standing": "bool"}
+    objects = ("cap", "peg", "pallet")
+
+    def sample_instance(
+        self, seed: int, to_peg: bool | None = None, standing: bool | None = None
+    ) -> TaskInstance:
+        rng = random.Random(seed)
+        ee_y = rng.uniform(-0.1, 0.1)
+        side = 1 if rng.random() < 0.5 else -1
+        cap_y = ee_y + side * rng.uniform(0.1, 0.3)  # margin: the branch boundary is clear
+        standing = rng.random() < 0.5 if standing is None else standing
+        to_peg = rng.random() < 0.5 if to_peg is None else to_peg
+        q_cap = UP if standing else LYING
+        peg = (PEG[0] + rng.uniform(-0.02, 0.02), PEG[1] + rng.uniform(-0.02, 0.02), PEG[2])
+        pallet = (PALLET[0] + rng.uniform(-0.02, 0.02), PALLET[1] + rng.uniform(-0.02, 0.02), PALLET[2])
+        ee = _pose((0.4, ee_y, 0.5), UP)
+        initial = State(
+            ee_pose=ee,
+            gripper=0.0,
+            objects={
+                "cap": _pose((rng.uniform(0.3, 0.6), cap_y, 0.02), q_cap),
+                "peg": _pose(peg, UP),
+                "pallet": _pose(pallet, UP),
+            },
+            facts={"standing": standing},
+        )
+        target = (peg[0], peg[1], 0.07) if to_peg else (pallet[0], pallet[1], 0.07)
+        goal = State(
+            ee_pose=ee,
+            objects={
+                "cap": _pose(target, UP if to_peg else q_cap),
+                "peg": _pose(peg, UP),
+                "pallet": _pose(pallet, UP),
+            },
+            facts={"standing": True if to_peg else standing},
+        )
+        return TaskInstance(initial, goal, seed, {"to_peg": to_peg, "standing": standing})
+
+    @staticmethod
+    def _goal_is_peg(state: State, goal: State) -> bool:
+        return float((goal.objects["cap"][:2] - state.objects["peg"][:2]).norm()) < 0.05
+
+    def is_solved(self, state: State, goal: State) -> bool:
+        cap, g = state.objects["cap"], goal.objects["cap"]
+        angle = 2 * math.acos(min(1.0, abs(float(cap[3:] @ g[3:]))))
+        return float((cap[:3] - g[:3]).norm()) < 0.01 and angle < 0.1 and state.gripper == 0.0
+
+    def expert_decision(self, state: State, goal: State) -> tuple[str, str] | None:
+        if self.is_solved(state, goal):
+            return None
+        if state.gripper == 0.0:
+            side = "left" if float(state.objects["cap"][1]) > float(state.ee_pose[1]) else "right"
+            return "pick", side
+        if self._goal_is_peg(state, goal):
+            return ("attach", "default") if state.facts["standing"] else ("re_orient", "default")
+        return "drop", "default"
+
+    def execute(self, skill: str, branch: str, state: State) -> ExecutionOutcome:
+        d = state.to_dict()
+        cap = d["objects"]["cap"]
+        holding = state.gripper == 1.0
+        if skill == "pick" and not holding:
+            right = "left" if cap[1] > d["ee_pose"][1] else "right"
+            d["ee_pose"] = [cap[0], cap[1], cap[2] + 0.1] + UP
+            if branch == right:
+                d["gripper"] = 1.0
+                cap[2] += 0.1
+        elif skill == "re_orient" and holding:
+            cap[3:] = UP
+            d["facts"]["standing"] = True
+        elif skill in ("attach", "drop") and holding and (skill == "drop" or d["facts"]["standing"]):
+            target = d["objects"]["peg" if skill == "attach" else "pallet"]
+            cap[:3] = [target[0], target[1], 0.07]
+            d["ee_pose"] = [target[0], target[1], 0.2] + UP
+            d["gripper"] = 0.0
+        return ExecutionOutcome(State.from_dict(d), tracking_rmse_m=0.0, duration_s=1.0)
+
+
+def toy_demos(app: ToyApp, n: int = 4) -> dict[str, list[tuple[State, str]]]:
+    """Two demos per branch of pick, one for the others (start state, branch)."""
+    demos: dict[str, list[tuple[State, str]]] = {k: [] for k in app.skills}
+    seed = 10_000
+    while min(sum(b == br for _, b in demos["pick"]) for br in ("left", "right")) < n // 2:
+        inst = app.sample_instance(seed)
+        seed += 1
+        skill, branch = app.expert_decision(inst.initial, inst.goal)
+        if sum(b == branch for _, b in demos["pick"]) < n // 2:
+            demos["pick"].append((inst.initial, branch))
+    return demos
+
+
+def make_coordinator(app: ToyApp, operator: Operator, config: CoordinatorConfig | None = None, journal=None):
+    edge = EdgeFeature.for_skills(app.skills, start_objects=app.objects, facts=app.fact_schema)
+    chain = RelativeFrameChain(app.skills, facts=app.fact_schema)
+    gtn = GeometricTaskNetwork(edge)
+    branch = build_branch_selectors(app.skills, toy_demos(app), chain)
+    return Coordinator.for_application(
+        app, gtn, branch, chain, operator, app.execute, config=config, journal=journal
+    )
+
+
+# ------------------------------------------------------------------------ tests
+def test_toy_app_expert_solves_every_instance():
+    app = ToyApp()
+    for seed in range(40):
+        inst = app.sample_instance(seed)
+        s = inst.initial
+        for _ in range(6):
+            d = app.expert_decision(s, inst.goal)
+            if d is None:
+                break
+            s = app.execute(*d, s).final_state
+        assert app.is_solved(s, inst.goal), seed
+
+
+def _expert_plan(app: ToyApp, seed: int) -> list[str]:
+    inst = app.sample_instance(seed)
+    middle = ["re_orient"] if inst.info["to_peg"] and not inst.info["standing"] else []
+    return ["pick", *middle, "attach" if inst.info["to_peg"] else "drop"]
+
+
+def test_queries_fall_to_zero_and_decisions_become_correct():
+    app = ToyApp()
+    coord = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(novelty_threshold=3.0))
+    results = [coord.run_instance(app.sample_instance(seed)) for seed in range(40)]
+    assert all(r.success for r in results)
+    per_block = [
+        sum(r.network_queries + r.branch_queries for r in results[i : i + 10]) for i in range(0, 40, 10)
+    ]
+    assert per_block[0] >= 10 and per_block == sorted(per_block, reverse=True)
+    assert sum(r.network_queries + r.branch_queries for r in results[-5:]) == 0
+    assert sum(r.confident_wrong_skills + r.confident_wrong_branches for r in results[-20:]) == 0
+    # the later plans are the expert's plans
+    for seed in range(20, 40):
+        assert [s for s, _ in results[seed].plan] == _expert_plan(app, seed)
+    # the network has exactly the transitions of the executed plans (stop learned on success)
+    executed = set()
+    for r in results:
+        nodes = ["start", *(s for s, _ in r.plan), STOP]
+        executed |= set(zip(nodes[:-1], nodes[1:]))
+    assert set(coord.gtn.edge_list()) == executed
+    assert {("pick", "re_orient"), ("pick", "attach"), ("pick", "drop"), ("re_orient", "attach")} <= executed
+    # bookkeeping: per-step records are consistent with the counters
+    for r in results:
+        assert r.network_queries == sum(s.edge_queried for s in r.steps)
+        assert r.branch_queries == sum(s.branch_queried for s in r.steps)
+        assert all(s.decision_time_s > 0 for s in r.steps)
+    assert (
+        min(r.lowest_confidence for r in results[-5:]) > 0.8 > min(r.lowest_confidence for r in results[:5])
+    )
+
+
+def test_paper_defaults_show_the_known_gap():
+    """Plain Alg. 1: a node with one known edge is always confident, so a goal it has not seen is
+    handled confidently and wrongly; the counters show it (algorithm.md §5)."""
+    app = ToyApp()
+    coord = make_coordinator(app, SimulatedOperator(app))
+    results = [coord.run_instance(app.sample_instance(seed)) for seed in range(10)]
+    wrong = sum(r.confident_wrong_skills for r in results)
+    assert wrong > 0
+    assert any(r.reason == "stop" and not r.success for r in results)
+    for r in results:
+        assert r.confident_wrong_skills == sum(
+            (not s.edge_queried) and (s.skill_correct is False) and not s.skill_corrected for s in r.steps
+        )
+
+
+def test_frozen_mode_counts_needs_human_and_learns_nothing():
+    app = ToyApp()
+    coord = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(novelty_threshold=3.0))
+    # learn only from lying-cap-to-peg tasks: pick -> drop is unknown
+    for seed in range(4):
+        coord.run_instance(app.sample_instance(seed, to_peg=True, standing=False))
+    before = {k: s.state_dict() for k, s in coord.gtn.selectors.items()}
+    branch_before = {k: s.state_dict() for k, s in coord.branch_selectors.items()}
+    edges_before = coord.gtn.edge_list()
+    coord.config = CoordinatorConfig(frozen=True, novelty_threshold=3.0)
+    r = coord.run_instance(app.sample_instance(99, to_peg=False, standing=False))
+    assert r.frozen and r.success  # the operator answered, so the run went on
+    assert [s for s, _ in r.plan] == ["pick", "drop"]
+    pick_step = r.steps[1]
+    assert pick_step.node == "pick" and pick_step.edge_queried and pick_step.edge_reason == "novel"
+    assert r.network_queries == sum(s.edge_reason != "confident" for s in r.steps) >= 1
+    # nothing learned: same data, same edges
+    assert {k: s.state_dict() for k, s in coord.gtn.selectors.items()} == before
+    assert {k: s.state_dict() for k, s in coord.branch_selectors.items()} == branch_before
+    assert coord.gtn.edge_list() == edges_before and ("pick", "drop") not in edges_before
+
+
+def test_frozen_mode_asks_below_bound_without_refitting():
+    app = ToyApp()
+    coord = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(frozen=True))
+    r = coord.run_instance(app.sample_instance(3))
+    # an empty network asks at every step; nothing is added
+    assert r.success
+    assert r.network_queries == r.n_steps
+    assert all(s.n_samples == 0 for s in coord.gtn.selectors.values())
+    assert coord.gtn.edge_list() == []
+
+
+def test_novelty_check_forces_a_query_on_a_far_state():
+    app = ToyApp()
+    cfg = CoordinatorConfig(novelty_threshold=3.0)
+    coord = make_coordinator(app, SimulatedOperator(app), cfg)
+    for seed in range(20):
+        coord.run_instance(app.sample_instance(seed))
+    quiet = coord.run_instance(app.sample_instance(123))
+    assert quiet.steps[0].edge_reason == "confident"
+    inst = app.sample_instance(123)
+
+    def shift(s: State, names) -> State:
+        d = s.to_dict()
+        for name in names:
+            pose = d["ee_pose"] if name == "ee" else d["objects"][name]
+            pose[0] += 1.0
+        return State.from_dict(d)
+
+    # the whole cell 1 m away: the relative features are invariant, nothing is novel
+    everything = ["ee", "cap", "peg", "pallet"]
+    moved = coord.run_episode(shift(inst.initial, everything), shift(inst.goal, everything))
+    assert moved.success and moved.network_queries == 0
+    assert moved.steps[0].edge_novelty == pytest.approx(quiet.steps[0].edge_novelty, abs=1e-9)
+    # only the cap 1 m farther: confident, but far from all training data -> asks
+    far = coord.run_episode(shift(inst.initial, ["cap"]), inst.goal)
+    start_step = far.steps[0]
+    assert start_step.edge_reason == "novel" and start_step.edge_queried
+    assert start_step.edge_confidence > 0.8  # it would have been confident
+    assert start_step.edge_novelty > 3.0
+    assert far.success and far.network_queries >= 1
+
+
+def test_min_samples_forces_queries_on_single_edge_nodes():
+    app = ToyApp()
+    coord = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(min_samples=3))
+    results = [coord.run_instance(app.sample_instance(seed)) for seed in range(12)]
+    # start has a single edge: without min_samples it asks once; with 3 it asks 3 times
+    start_queries = sum(s.edge_queried for r in results for s in r.steps if s.node == "start")
+    assert start_queries == 3
+
+
+def test_corrective_operator_fixes_confident_wrong_decisions():
+    app = ToyApp()
+
+    class WrongOnce(SimulatedOperator):
+        """Teaches pick -> drop for a peg goal once (a wrong answer), then answers correctly."""
+
+        done = False
+
+        def choose_skill(self, state, goal, candidates):
+            truth = super().choose_skill(state, goal, candidates)
+            if truth == "attach" and not self.done:
+                self.done = True
+                return "drop"
+            return truth
+
+    coord = make_coordinator(app, WrongOnce(app))
+    r0 = coord.run_instance(app.sample_instance(0, to_peg=True, standing=True))
+    assert r0.wrong_skill_answers == 1 and not r0.success  # the cap went to the pallet, then ...
+    # now pick has a single learned successor (drop): confidently wrong for peg goals
+    plain = make_coordinator(app, SimulatedOperator(app))
+    plain.gtn = coord.gtn
+    plain.branch_selectors = coord.branch_selectors
+    state_dicts = {k: s.state_dict() for k, s in coord.gtn.selectors.items()}
+    r1 = plain.run_instance(app.sample_instance(1, to_peg=True, standing=True))
+    assert r1.confident_wrong_skills >= 1 and r1.skill_corrections == 0
+    # a corrective operator overrides it and the override is learned
+    for k, s in coord.gtn.selectors.items():
+        s.load_state_dict(state_dicts[k])
+    fix = make_coordinator(app, CorrectiveOperator(app))
+    fix.gtn, fix.branch_selectors = coord.gtn, coord.branch_selectors
+    r2 = fix.run_instance(app.sample_instance(1, to_peg=True, standing=True))
+    assert r2.success and r2.skill_corrections >= 1 and r2.confident_wrong_skills == r2.skill_corrections
+    assert "attach" in coord.gtn.selector("pick").y
+
+
+def test_noisy_operator_answers_are_counted():
+    app = ToyApp()
+    op = NoisyOperator(app, epsilon=0.5, rng=3)
+    coord = make_coordinator(app, op, CoordinatorConfig(max_steps=8))
+    results = [coord.run_instance(app.sample_instance(seed)) for seed in range(6)]
+    assert sum(r.wrong_skill_answers + r.wrong_branch_answers for r in results) == op.wrong_answers > 0
+
+
+def test_max_steps_guard():
+    app = ToyApp()
+
+    class AlwaysRight(Operator):
+        def choose_skill(self, state, goal, candidates):
+            return "re_orient"  # never solves
+
+        def choose_branch(self, skill, state, goal, candidates):
+            return "left" if skill == "pick" else "default"
+
+    coord = make_coordinator(app, AlwaysRight(), CoordinatorConfig(max_steps=5))
+    r = coord.run_instance(app.sample_instance(0))
+    assert not r.success and r.reason == "max_steps" and r.n_steps == 5
+
+
+def test_operator_stop_ends_episode():
+    app = ToyApp()
+
+    class Stopper(SimulatedOperator):
+        def choose_skill(self, state, goal, candidates):
+            return STOP
+
+    r = make_coordinator(app, Stopper(app)).run_instance(app.sample_instance(0))
+    assert r.reason == "stop" and not r.success and r.n_steps == 1 and r.plan == []
+
+
+def test_bad_operator_answer_raises():
+    app = ToyApp()
+
+    class Typo(SimulatedOperator):
+        def choose_skill(self, state, goal, candidates):
+            return "pik"
+
+    from gtn_torch.errors import GtnInputError
+
+    with pytest.raises(GtnInputError, match="unknown skill 'pik'"):
+        make_coordinator(app, Typo(app)).run_instance(app.sample_instance(0))
+
+
+def test_branch_selectors_from_demos_predict_demo_branches():
+    app = ToyApp()
+    chain = RelativeFrameChain(app.skills, facts=app.fact_schema)
+    demos = toy_demos(app)
+    sel = build_branch_selectors(app.skills, demos, chain)
+    assert sel["pick"].n_samples == 4 and sel["attach"].n_samples == 0
+    for state, branch in demos["pick"]:
+        assert sel["pick"].predict(chain(state, app.skills["pick"]))[0] == branch
+    assert torch.isclose(
+        sel["pick"].predict_proba(chain(demos["pick"][0][0], "pick")).sum(), torch.tensor(1.0).double()
+    )

@@ -1,0 +1,222 @@
+"""Feature extractors against homogeneous-matrix / scipy references."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from gtn_torch.errors import GtnInputError
+from gtn_torch.features import (
+    EdgeFeature,
+    FactEncoder,
+    FullState,
+    RelativeFrameChain,
+    extractor_from_config,
+    relative_pose,
+)
+from gtn_torch.skills.spec import SkillSpec
+from gtn_torch.state import State
+
+SKILLS = {
+    "pick": SkillSpec("pick", ("cap",), ("a", "b")),
+    "attach": SkillSpec("attach", ("cap", "peg")),
+}
+FACTS = {"standing": "bool", "face": ["top", "side", "bottom"], "weight": "number"}
+
+
+def rand_pose(rng: np.random.Generator) -> list[float]:
+    q = Rotation.random(random_state=rng).as_quat()  # xyzw
+    return list(rng.uniform(-1, 1, 3)) + [q[3], q[0], q[1], q[2]]
+
+
+def rand_state(rng, facts=None) -> State:
+    return State(
+        ee_pose=rand_pose(rng),
+        gripper=float(rng.uniform()),
+        objects={"cap": rand_pose(rng), "peg": rand_pose(rng), "pallet": rand_pose(rng)},
+        facts=facts if facts is not None else {"standing": True, "face": "side", "weight": 0.25},
+    )
+
+
+def matrix(pose) -> np.ndarray:
+    p = np.asarray(pose, dtype=float)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat([p[4], p[5], p[6], p[3]]).as_matrix()
+    T[:3, 3] = p[:3]
+    return T
+
+
+def ref_relative(pi, pj, rotation="quat") -> np.ndarray:
+    """Brute force: T_i^{-1} T_j with scipy, quaternion sign w >= 0."""
+    T = np.linalg.inv(matrix(pi)) @ matrix(pj)
+    r = Rotation.from_matrix(T[:3, :3])
+    if rotation == "logmap":
+        return np.concatenate([T[:3, 3], r.as_rotvec()])
+    x, y, z, w = r.as_quat()
+    q = np.array([w, x, y, z])
+    return np.concatenate([T[:3, 3], q if w >= 0 else -q])
+
+
+@pytest.mark.parametrize("rotation", ["quat", "logmap"])
+def test_relative_pose_matches_homogeneous_matrices(rotation):
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a, b = rand_pose(rng), rand_pose(rng)
+        got = relative_pose(
+            torch.tensor(a, dtype=torch.float64), torch.tensor(b, dtype=torch.float64), rotation
+        )
+        np.testing.assert_allclose(got.numpy(), ref_relative(a, b, rotation), atol=1e-10)
+        if rotation == "quat":
+            assert got[3] >= 0
+        else:
+            assert float(got[3:].norm()) <= np.pi + 1e-12
+
+
+def test_relative_pose_is_batched():
+    rng = np.random.default_rng(1)
+    A = torch.tensor([rand_pose(rng) for _ in range(6)], dtype=torch.float64).reshape(2, 3, 7)
+    B = torch.tensor([rand_pose(rng) for _ in range(6)], dtype=torch.float64).reshape(2, 3, 7)
+    out = relative_pose(A, B)
+    assert out.shape == (2, 3, 7)
+    np.testing.assert_allclose(
+        out[1, 2].numpy(), ref_relative(A[1, 2].tolist(), B[1, 2].tolist()), atol=1e-10
+    )
+
+
+def test_quaternion_sign_does_not_change_the_feature():
+    rng = np.random.default_rng(2)
+    s = rand_state(rng)
+    d = s.to_dict()
+    d["objects"]["cap"][3:] = [-v for v in d["objects"]["cap"][3:]]
+    d["ee_pose"][3:] = [-v for v in d["ee_pose"][3:]]
+    chain = RelativeFrameChain(SKILLS, facts=FACTS)
+    torch.testing.assert_close(chain(s, "attach"), chain(State.from_dict(d), "attach"), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("rotation", ["quat", "logmap"])
+def test_chain_feature_layout_and_values(rotation):
+    rng = np.random.default_rng(3)
+    s = rand_state(rng)
+    chain = RelativeFrameChain(SKILLS, facts=FACTS, rotation=rotation)
+    v = chain(s, SKILLS["attach"])
+    r = 7 if rotation == "quat" else 6
+    assert v.shape == (chain.dim("attach"),) == (2 * r + 1 + 3 + 1,)
+    ee, cap, peg = s.ee_pose.tolist(), s.objects["cap"].tolist(), s.objects["peg"].tolist()
+    np.testing.assert_allclose(v[:r].numpy(), ref_relative(ee, cap, rotation), atol=1e-10)
+    np.testing.assert_allclose(v[r : 2 * r].numpy(), ref_relative(cap, peg, rotation), atol=1e-10)
+    assert v[2 * r :].tolist() == [1.0, 0.0, 1.0, 0.0, 0.25]  # standing, one-hot face=side, weight
+    assert v.dtype == torch.float64
+    # the node name and the spec give the same feature
+    torch.testing.assert_close(chain(s, "attach"), v)
+
+
+def test_chain_is_invariant_to_a_rigid_motion_of_the_whole_scene():
+    rng = np.random.default_rng(4)
+    s = rand_state(rng)
+    G = matrix(rand_pose(rng))
+
+    def move(pose):
+        T = G @ matrix(pose)
+        x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+        return list(T[:3, 3]) + [w, x, y, z]
+
+    moved = State(
+        move(s.ee_pose.tolist()), s.gripper, {k: move(v.tolist()) for k, v in s.objects.items()}, s.facts
+    )
+    for rotation in ("quat", "logmap"):
+        chain = RelativeFrameChain(SKILLS, facts=FACTS, rotation=rotation)
+        torch.testing.assert_close(chain(s, "attach"), chain(moved, "attach"), rtol=0, atol=1e-10)
+    # the body-frame edge feature is invariant too; the world-frame one is not (translations rotate)
+    goal = rand_state(rng)
+    moved_goal = State(
+        move(goal.ee_pose.tolist()),
+        goal.gripper,
+        {k: move(v.tolist()) for k, v in goal.objects.items()},
+        goal.facts,
+    )
+    body = EdgeFeature.for_skills(SKILLS, facts=FACTS, translation="body")
+    torch.testing.assert_close(body(s, "attach", goal), body(moved, "attach", moved_goal), rtol=0, atol=1e-10)
+    world = EdgeFeature.for_skills(SKILLS, facts=FACTS)
+    assert not torch.allclose(world(s, "attach", goal), world(moved, "attach", moved_goal), atol=1e-6)
+
+
+def test_edge_feature_layout_and_values():
+    rng = np.random.default_rng(5)
+    s, g = rand_state(rng), rand_state(rng, facts={"standing": False, "face": "top"})
+    edge = EdgeFeature.for_skills(SKILLS, facts=FACTS)
+    h = edge(s, "pick", g)
+    assert h.shape == (edge.dim("pick"),) == (2 * 7 + 1 + 5 + (7 + 5),)
+    for k, name in enumerate(["ee", "cap"]):
+        cur = s.ee_pose if name == "ee" else s.objects[name]
+        tgt = g.ee_pose if name == "ee" else g.objects[name]
+        block = h[7 * k : 7 * k + 7]
+        np.testing.assert_allclose(block[:3].numpy(), (tgt[:3] - cur[:3]).numpy(), atol=1e-12)
+        # rotation q_t^* q_G: the orientation of the goal in the current frame
+        np.testing.assert_allclose(
+            block[3:].numpy(), ref_relative(cur.tolist(), tgt.tolist())[3:], atol=1e-10
+        )
+    assert h[14].item() == pytest.approx(s.gripper)
+    assert h[15:20].tolist() == [1.0, 0.0, 1.0, 0.0, 0.25]
+    chain = RelativeFrameChain(SKILLS, facts=FACTS)
+    torch.testing.assert_close(h[20:], chain(g, "pick"))
+    assert h[20 + 7 :].tolist() == [0.0, 1.0, 0.0, 0.0, 0.0]  # goal facts (weight missing -> 0)
+    # the start node's objects: all objects by default
+    assert edge.objects_by_node["start"] == ("cap", "peg")
+    assert edge(s, "start", g).shape == (edge.dim("start"),)
+
+
+def test_full_state_layout():
+    rng = np.random.default_rng(6)
+    s, g = rand_state(rng), rand_state(rng)
+    full = FullState(("cap", "peg", "pallet"), facts={"standing": "bool"})
+    v = full(s)
+    assert v.shape == (full.dim(),) == (7 + 1 + 3 * 7 + 1,)
+    q = s.ee_pose[3:] * (1 if s.ee_pose[3] >= 0 else -1)
+    torch.testing.assert_close(v[:7], torch.cat([s.ee_pose[:3], q]))
+    torch.testing.assert_close(v[8 + 7 : 8 + 10], s.objects["peg"][:3])
+    both = FullState(("cap", "peg", "pallet"), facts={"standing": "bool"}, with_goal=True)
+    torch.testing.assert_close(both(s, None, g), torch.cat([full(s), full(g)]))
+    assert both.dim() == 2 * full.dim()
+
+
+def test_fact_encoder():
+    enc = FactEncoder(FACTS)
+    assert enc.dim == 5
+    assert enc({}).tolist() == [0.0] * 5
+    assert enc({"face": "bottom", "standing": 0, "weight": 2}).tolist() == [0.0, 0.0, 0.0, 1.0, 2.0]
+    with pytest.raises(GtnInputError, match="face"):
+        enc({"face": "diagonal"})
+    with pytest.raises(GtnInputError, match="weight"):
+        enc({"weight": "heavy"})
+    with pytest.raises(GtnInputError, match="fact schema"):
+        FactEncoder({"x": "colour"})
+
+
+def test_config_round_trip():
+    rng = np.random.default_rng(7)
+    s, g = rand_state(rng), rand_state(rng)
+    for ex in (
+        RelativeFrameChain(SKILLS, facts=FACTS, rotation="logmap", include_gripper=True),
+        EdgeFeature.for_skills(SKILLS, facts=FACTS, translation="body"),
+        FullState(("cap",), facts=FACTS, with_goal=True),
+    ):
+        again = extractor_from_config(ex.config())
+        torch.testing.assert_close(again(s, "attach", g), ex(s, "attach", g), rtol=0, atol=0)
+
+
+def test_bad_inputs_raise_with_names():
+    chain = RelativeFrameChain(SKILLS)
+    rng = np.random.default_rng(8)
+    s = rand_state(rng, facts={})
+    with pytest.raises(GtnInputError, match="unknown node 'place'"):
+        chain(s, "place")
+    with pytest.raises(GtnInputError, match="state"):
+        chain(torch.zeros(7), "pick")
+    with pytest.raises(GtnInputError, match="goal"):
+        EdgeFeature.for_skills(SKILLS)(s, "pick", None)
+    with pytest.raises(GtnInputError, match="no object 'cup'"):
+        RelativeFrameChain({"x": SkillSpec("x", ("cup",))})(s, "x")
+    with pytest.raises(GtnInputError, match="rotation"):
+        RelativeFrameChain(SKILLS, rotation="euler")
