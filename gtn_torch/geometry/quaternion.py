@@ -1,0 +1,266 @@
+"""Unit quaternions (``wxyz``) and the S^3 tangent space in the body convention.
+
+Everything is batched over leading dimensions ``(...)`` and float64-friendly. Products, conjugates,
+matrices and axis-angle conversions come from ``pytorch_kinematics.transforms``; this module adds
+validation, sign handling, the body-convention log/exp maps, the right Jacobian of SO(3) and the
+weighted Karcher mean.
+
+Convention (docs/design.md): ``Log_mu(q) = log(mu^* ⊗ q)`` as a rotation vector (radians, the full
+rotation angle, not the half angle), ``Exp_mu(v) = mu ⊗ exp(v)``. ``q`` and ``-q`` are the same
+rotation; the log map always returns the shortest rotation (angle in [0, pi]).
+"""
+
+from __future__ import annotations
+
+import torch
+from pytorch_kinematics.transforms import (
+    axis_angle_to_quaternion,
+    matrix_to_quaternion,
+    quaternion_apply,
+    quaternion_raw_multiply,
+    quaternion_to_matrix,
+    standardize_quaternion,
+)
+
+from gtn_torch.errors import GtnInputError
+
+__all__ = [
+    "quat_multiply",
+    "quat_conjugate",
+    "quat_inverse",
+    "quat_canonical",
+    "quat_normalize",
+    "quat_identity",
+    "quat_to_matrix",
+    "matrix_to_quat",
+    "quat_apply",
+    "quat_exp",
+    "quat_log",
+    "quat_log_map",
+    "quat_exp_map",
+    "quat_angle",
+    "so3_right_jacobian",
+    "so3_right_jacobian_inv",
+    "quat_karcher_mean",
+]
+
+# Default tolerance on |norm - 1| before a quaternion is rejected as "not unit" (then renormalised).
+UNIT_TOL = 1e-3
+
+
+def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product ``a ⊗ b``; a: (..., 4), b: (..., 4) broadcastable -> (..., 4).
+
+    The sign is left as it comes (no ``w >= 0`` standardisation) so trajectories stay continuous.
+    """
+    return quaternion_raw_multiply(a, b)
+
+
+def quat_conjugate(q: torch.Tensor) -> torch.Tensor:
+    """``q^*`` = (w, -x, -y, -z); q: (..., 4) -> (..., 4)."""
+    return q * q.new_tensor([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_inverse(q: torch.Tensor) -> torch.Tensor:
+    """``q^-1 = q^* / |q|^2`` (equals the conjugate for unit quaternions); q: (..., 4) -> (..., 4)."""
+    return quat_conjugate(q) / (q * q).sum(-1, keepdim=True)
+
+
+def quat_canonical(q: torch.Tensor) -> torch.Tensor:
+    """Choose the sign with ``w >= 0``; q: (..., 4) -> (..., 4)."""
+    return standardize_quaternion(q)
+
+
+def quat_identity(*batch: int, dtype=torch.float64, device=None) -> torch.Tensor:
+    """Identity rotation(s) of shape (*batch, 4)."""
+    q = torch.zeros(*batch, 4, dtype=dtype, device=device)
+    q[..., 0] = 1.0
+    return q
+
+
+def quat_normalize(q, name: str = "q", tol: float = UNIT_TOL) -> torch.Tensor:
+    """Validate and renormalise quaternions.
+
+    Args:
+        q: (..., 4) wxyz quaternions (tensor or array-like; converted to float64 unless a floating tensor).
+        name: argument name used in error messages.
+        tol: largest accepted ``|norm - 1|``.
+
+    Returns:
+        (..., 4) exactly unit quaternions (sign untouched).
+
+    Raises:
+        GtnInputError: wrong last dimension, non-finite entries, or a norm off by more than ``tol``.
+    """
+    q = torch.as_tensor(q) if isinstance(q, torch.Tensor) else torch.as_tensor(q, dtype=torch.float64)
+    if not q.is_floating_point():
+        q = q.to(torch.float64)
+    if q.ndim == 0 or q.shape[-1] != 4:
+        raise GtnInputError(f"{name}: expected quaternions of shape (..., 4) wxyz, got {tuple(q.shape)}")
+    if not torch.isfinite(q).all():
+        raise GtnInputError(f"{name}: quaternions have non-finite entries")
+    norm = q.norm(dim=-1, keepdim=True)
+    bad = (norm - 1.0).abs() > tol
+    if bad.any():
+        worst = norm[bad].flatten()[0].item()
+        raise GtnInputError(
+            f"{name}: quaternions must be unit norm (|norm - 1| <= {tol}); {int(bad.sum())} are "
+            f"not, e.g. norm {worst:.6g}"
+        )
+    return q / norm
+
+
+def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices; q: (..., 4) -> (..., 3, 3)."""
+    return quaternion_to_matrix(q)
+
+
+def matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
+    """Quaternions with ``w >= 0``; R: (..., 3, 3) -> (..., 4)."""
+    return quat_canonical(matrix_to_quaternion(R))
+
+
+def quat_apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Rotate vectors: ``R(q) v``; q: (..., 4), v: (..., 3) -> (..., 3)."""
+    return quaternion_apply(q, v)
+
+
+def quat_exp(v: torch.Tensor) -> torch.Tensor:
+    """Rotation vector to unit quaternion; v: (..., 3) radians -> (..., 4) (w >= 0 for |v| <= pi)."""
+    return axis_angle_to_quaternion(v)
+
+
+def quat_log(q: torch.Tensor) -> torch.Tensor:
+    """Unit quaternion to the shortest rotation vector; q: (..., 4) -> (..., 3), norm in [0, pi].
+
+    ``q`` and ``-q`` give the same result except at exactly 180 degrees (w = 0), where both
+    ``+pi axis`` and ``-pi axis`` are correct and the sign of the vector part decides. Scale
+    invariant (a non-unit q gives the rotation of q / |q|).
+    """
+    w = q[..., :1]
+    v = q[..., 1:]
+    n = (v * v).sum(-1, keepdim=True).sqrt_()  # (vector_norm on a strided slice is ~10x slower)
+    # Angle 2 atan2(|v|, |w|) in [0, pi] is the shortest rotation; atan2 stays accurate for tiny |v|,
+    # and v = 0 gives 0 whatever the clamped denominator. copysign flips v when w < 0 (q -> -q).
+    scale = torch.atan2(n, w.abs()).div_(n.clamp_min_(1e-300)).mul_(2.0)
+    return v * torch.copysign(scale, w)
+
+
+def _left_matrix(a: torch.Tensor) -> torch.Tensor:
+    """(..., 4, 4) matrix ``L(a)`` with ``a ⊗ b = L(a) b``; a: (..., 4)."""
+    w, x, y, z = a.unbind(-1)
+    return torch.stack(
+        [
+            torch.stack([w, -x, -y, -z], -1),
+            torch.stack([x, w, -z, y], -1),
+            torch.stack([y, z, w, -x], -1),
+            torch.stack([z, -y, x, w], -1),
+        ],
+        -2,
+    )
+
+
+def quat_log_map(base: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """Body-convention log map ``Log_base(q) = log(base^* ⊗ q)``; base, q: (..., 4) broadcastable
+    -> (..., 3).
+    """
+    # One broadcast matrix-vector product is ~5x faster than the 16-term product when many q share a base.
+    return quat_log(torch.einsum("...ij,...j->...i", _left_matrix(quat_conjugate(base)), q))
+
+
+def quat_exp_map(base: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Body-convention exp map ``Exp_base(v) = base ⊗ exp(v)``; base: (..., 4), v: (..., 3) -> (..., 4)."""
+    return quat_multiply(base, quat_exp(v))
+
+
+def quat_angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Rotation angle between two orientations in [0, pi]; a, b: (..., 4) -> (...)."""
+    dot = (a * b).sum(-1).abs()
+    cross = quat_multiply(quat_conjugate(a), b)[..., 1:].norm(dim=-1)
+    return 2.0 * torch.atan2(cross, dot)
+
+
+def _hat(v: torch.Tensor) -> torch.Tensor:
+    """Skew matrix; v: (..., 3) -> (..., 3, 3) with ``hat(v) w = v x w``."""
+    z = torch.zeros_like(v[..., 0])
+    x, y, w = v.unbind(-1)
+    return torch.stack(
+        [torch.stack([z, -w, y], -1), torch.stack([w, z, -x], -1), torch.stack([-y, x, z], -1)], -2
+    )
+
+
+def so3_right_jacobian(v: torch.Tensor) -> torch.Tensor:
+    """Right Jacobian of SO(3): ``exp(v + d) ≈ exp(v) ⊗ exp(J_r(v) d)``; v: (..., 3) -> (..., 3, 3)."""
+    th2 = (v * v).sum(-1)[..., None, None]
+    th = th2.sqrt()
+    small = th < 1e-4
+    ths = torch.where(small, torch.ones_like(th), th)
+    # Taylor expansions below 1e-4 rad keep the coefficients accurate to float64 precision.
+    a = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(ths)) / ths**2)
+    b = torch.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - torch.sin(ths)) / ths**3)
+    K = _hat(v)
+    eye = torch.eye(3, dtype=v.dtype, device=v.device)
+    return eye - a * K + b * (K @ K)
+
+
+def so3_right_jacobian_inv(v: torch.Tensor) -> torch.Tensor:
+    """Inverse right Jacobian: ``log(exp(v) ⊗ exp(d)) ≈ v + J_r^-1(v) d``; v: (..., 3) -> (..., 3, 3).
+
+    Singular at |v| = 2 pi; for shortest rotations (|v| <= pi) it is well defined.
+    """
+    th2 = (v * v).sum(-1)[..., None, None]
+    th = th2.sqrt()
+    small = th < 1e-4
+    ths = torch.where(small, torch.ones_like(th), th)
+    c = torch.where(
+        small,
+        1.0 / 12.0 + th2 / 720.0,
+        1.0 / ths**2 - (1.0 + torch.cos(ths)) / (2.0 * ths * torch.sin(ths)),
+    )
+    K = _hat(v)
+    eye = torch.eye(3, dtype=v.dtype, device=v.device)
+    return eye + 0.5 * K + c * (K @ K)
+
+
+def quat_karcher_mean(
+    q: torch.Tensor,
+    weights: torch.Tensor | None = None,
+    init: torch.Tensor | None = None,
+    max_iter: int = 50,
+    tol: float = 1e-12,
+) -> torch.Tensor:
+    """Weighted Karcher (Riemannian / geodesic L2) mean of rotations, batched.
+
+    Minimises ``sum_i w_i |Log_mu(q_i)|^2``. Initialised at ``init`` or, by default, at the chordal
+    (Markley) mean: the dominant eigenvector of ``sum_i w_i q_i q_i^T`` (sign invariant). Then
+    ``mu <- mu ⊗ exp(sum_i w_i Log_mu(q_i) / sum_i w_i)`` until the step is below ``tol`` radians.
+
+    Args:
+        q: (..., N, 4) unit quaternions (either sign).
+        weights: (..., N) non-negative weights, or None for uniform.
+        init: (..., 4) starting estimate, or None.
+        max_iter: iteration cap.
+        tol: stop when the largest step norm is below this (radians).
+
+    Returns:
+        (..., 4) the mean with ``w >= 0``. Batches whose weights sum to 0 return the initial estimate.
+    """
+    if weights is None:
+        weights = torch.ones(q.shape[:-1], dtype=q.dtype, device=q.device)
+    wsum = weights.sum(-1, keepdim=True)
+    wn = weights / wsum.clamp_min(torch.finfo(q.dtype).tiny)  # (..., N)
+    if init is None:
+        M = torch.einsum("...n,...ni,...nj->...ij", wn, q, q)
+        mu = torch.linalg.eigh(M)[1][..., :, -1]
+        # A zero-weight batch has M = 0; any unit vector is fine there.
+        mu = torch.where(wsum > 0, mu, torch.zeros_like(mu) + q.new_tensor([1.0, 0.0, 0.0, 0.0]))
+    else:
+        mu = init.expand(q.shape[:-2] + (4,)).clone()
+    mu = mu / mu.norm(dim=-1, keepdim=True)
+    for _ in range(max_iter):
+        v = (wn[..., None] * quat_log_map(mu[..., None, :], q)).sum(-2)  # (..., 3)
+        mu = quat_exp_map(mu, v)
+        mu = mu / mu.norm(dim=-1, keepdim=True)
+        if v.numel() == 0 or v.norm(dim=-1).max() < tol:
+            break
+    return quat_canonical(mu)
