@@ -1,0 +1,139 @@
+"""An application: a task family on a robot cell, with the operator's knowledge and a scripted demonstrator.
+
+Nothing here imports MuJoCo; a concrete application (``gtn_torch.backends.mujoco.apps``) supplies the
+scene. The coordination layer codes against this interface only:
+
+* ``skills``: the skill library (``SkillSpec`` per name) the GTN coordinates;
+* ``sample_instance(seed)``: a problem ``(s_0, s_G)`` drawn from a distribution over the task's corner
+  cases, its probabilities set by the plain ``params`` dict given to the constructor (Hydra-friendly);
+* ``is_solved(state, goal)``: the success test with the tolerances in ``tolerances``;
+* ``is_failed(state, goal)``: the object left every place a skill can act from (no recovery);
+* ``expert_decision(state, goal)``: the ground-truth operator, the correct next ``(skill, branch)``;
+* ``skill_effect_reached(skill, branch, before, after)``: did one execution do what the skill is for;
+* ``expert_reference(skill, branch, state, goal, rng)``: the scripted demonstrator's execution;
+* ``make_backend()``: a fresh backend for this cell.
+"""
+
+from __future__ import annotations
+
+import abc
+import copy
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from gtn_torch.backends.base import Backend, ReferenceTrajectory, TaskInstance
+from gtn_torch.errors import GtnInputError
+from gtn_torch.skills.spec import SkillSpec
+from gtn_torch.state import State
+
+
+class TaskFailedError(RuntimeError):
+    """Raised by ``expert_decision`` when no skill can recover the state (the object fell off, ...)."""
+
+
+class Application(abc.ABC):
+    """A task family with its skills, instance distribution, success test and ground-truth operator.
+
+    Args:
+        params: overrides of ``default_params()`` (probabilities of the corner cases, ranges); unknown
+            keys raise ``GtnInputError`` so a typo in a config cannot pass silently.
+    """
+
+    #: unique application name, e.g. ``"assembly"``.
+    name: str = ""
+
+    def __init__(self, params: Mapping[str, Any] | None = None) -> None:
+        defaults = self.default_params()
+        params = dict(params or {})
+        unknown = sorted(set(params) - set(defaults))
+        if unknown:
+            raise GtnInputError(
+                f"{type(self).__name__} params: unknown keys {unknown}; known keys are {sorted(defaults)}"
+            )
+        merged = copy.deepcopy(defaults)
+        merged.update(params)
+        self.params: dict[str, Any] = merged
+        self._validate_params()
+
+    # -- configuration ------------------------------------------------------------------------------
+    @classmethod
+    @abc.abstractmethod
+    def default_params(cls) -> dict[str, Any]:
+        """Default instance-distribution parameters (plain numbers/strings only)."""
+
+    def _validate_params(self) -> None:
+        """Check ``self.params``; probabilities must lie in [0, 1]."""
+        for key, value in self.params.items():
+            if key.startswith("p_") and not (isinstance(value, int | float) and 0.0 <= value <= 1.0):
+                raise GtnInputError(
+                    f"{type(self).__name__} params[{key!r}]: expected a probability in [0, 1], got {value!r}"
+                )
+
+    @property
+    @abc.abstractmethod
+    def skills(self) -> dict[str, SkillSpec]:
+        """Skill name -> ``SkillSpec`` (objects = the frames after the robot's, branches)."""
+
+    @property
+    @abc.abstractmethod
+    def tolerances(self) -> dict[str, float]:
+        """The success tolerances used by ``is_solved`` (metres / radians), for reports and docs."""
+
+    # -- task instances -----------------------------------------------------------------------------
+    @abc.abstractmethod
+    def sample_instance(self, seed: int) -> TaskInstance:
+        """A problem ``(s_0, s_G)``; the same seed gives the same instance. ``info`` names the case."""
+
+    @abc.abstractmethod
+    def is_solved(self, state: State, goal: State) -> bool:
+        """True when ``state`` reaches ``goal`` within ``tolerances`` (the robot's pose is ignored)."""
+
+    def is_failed(self, state: State, goal: State) -> bool:
+        """True when no skill can bring ``state`` to ``goal`` any more."""
+        return False
+
+    # -- the operator's knowledge -------------------------------------------------------------------
+    @abc.abstractmethod
+    def expert_decision(self, state: State, goal: State) -> tuple[str, str] | None:
+        """The correct next ``(skill, branch)``, or None when ``state`` solves ``goal``.
+
+        Raises:
+            TaskFailedError: when ``is_failed(state, goal)``.
+        """
+
+    @abc.abstractmethod
+    def skill_effect_reached(self, skill: str, branch: str, before: State, after: State) -> bool:
+        """Whether executing ``(skill, branch)`` from ``before`` produced the skill's effect in ``after``."""
+
+    @abc.abstractmethod
+    def expert_reference(
+        self, skill: str, branch: str, state: State, goal: State, rng: np.random.Generator | None = None
+    ) -> ReferenceTrajectory:
+        """The scripted expert execution of ``(skill, branch)`` from ``state``.
+
+        With ``rng`` the demonstrator varies like a human (speed, path shape, small offsets); without
+        it the nominal execution. The reference starts at ``state.ee_pose``.
+        """
+
+    # -- the cell -----------------------------------------------------------------------------------
+    @abc.abstractmethod
+    def make_backend(self) -> Backend:
+        """A fresh backend of this cell (``reset(instance)`` lays out an instance)."""
+
+    # -- helpers shared by subclasses -----------------------------------------------------------------
+    def check_skill(self, skill: str, branch: str) -> SkillSpec:
+        """The ``SkillSpec`` of ``skill`` after checking that ``branch`` is one of its branches."""
+        try:
+            spec = self.skills[skill]
+        except KeyError:
+            raise GtnInputError(
+                f"{self.name}: unknown skill {skill!r}; skills are {sorted(self.skills)}"
+            ) from None
+        spec.branch_index(branch)
+        return spec
+
+    def skill_branches(self) -> list[tuple[str, str]]:
+        """Every ``(skill, branch)`` pair, in skill order."""
+        return [(name, b) for name, spec in self.skills.items() for b in spec.branches]

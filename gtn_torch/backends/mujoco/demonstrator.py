@@ -1,0 +1,195 @@
+"""The scripted demonstrator: runs the expert (rules + scripted skills) on sampled instances and records
+timed states of every skill execution.
+
+A recorded execution is tracked in short chunks (``1 / rate_hz`` seconds of the reference each) with the
+backend's settling switched off, and the state is observed after every chunk; so the recording holds
+the end-effector pose, gripper, object poses and facts at ``rate_hz``. Everything is reproducible from
+``seed``: instance ``i`` uses seed ``seed * 100_000 + i`` and the variation of its ``n``-th skill
+execution ``np.random.default_rng([seed, i, n])``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Iterable
+
+import numpy as np
+import torch
+
+from gtn_torch.backends.application import Application, TaskFailedError
+from gtn_torch.backends.base import Backend, ExecutionOutcome, ReferenceTrajectory
+from gtn_torch.data.demonstrations import Demonstration
+from gtn_torch.errors import GtnInputError
+from gtn_torch.state import State
+
+
+def _generic(backend: Backend):
+    """The MujocoBackend inside a CellBackend (or the backend itself)."""
+    return getattr(backend, "inner", backend)
+
+
+def record_execution(
+    backend: Backend, reference: ReferenceTrajectory, rate_hz: float = 25.0
+) -> tuple[np.ndarray, list[State], ExecutionOutcome]:
+    """Execute ``reference`` observing the state every ``1 / rate_hz`` seconds.
+
+    Returns:
+        times (T,), the T observed states (the first is the state before the execution) and the outcome
+        of the final settling hold (its ``final_state`` is the last recorded state).
+    """
+    if rate_hz <= 0:
+        raise GtnInputError(f"record_execution: rate_hz must be > 0, got {rate_hz}")
+    inner = _generic(backend)
+    period = 1.0 / rate_hz
+    # resample the reference on a uniform grid of period / 2 (linear positions, slerp orientations:
+    # what the controller's own densification does between knots), so every chunk ends on the grid
+    times_ref, poses_ref, grip_ref = _resample(reference, period / 2)
+    states = [backend.observe()]
+    times = [0.0]
+    settle = inner.settle_s
+    inner.settle_s = 0.0
+    rmse_sq, n_chunks, aborted, info = 0.0, 0, False, {}
+    try:
+        k0 = 0
+        while k0 < len(times_ref) - 1 and not aborted:
+            k1 = min(k0 + 2, len(times_ref) - 1)
+            chunk = ReferenceTrajectory(
+                times=torch.from_numpy(times_ref[k0 : k1 + 1] - times_ref[k0]),
+                poses=torch.from_numpy(poses_ref[k0 : k1 + 1]),
+                gripper=torch.from_numpy(grip_ref[k0 : k1 + 1]),
+            )
+            out = backend.execute(chunk)
+            rmse_sq += out.tracking_rmse_m**2
+            n_chunks += 1
+            aborted = out.aborted
+            info = out.info
+            times.append(float(times_ref[k1]))
+            states.append(out.final_state)
+            k0 = k1
+    finally:
+        inner.settle_s = settle
+    if not aborted and settle > 0:
+        inner.hold(settle)
+        times.append(times[-1] + settle)
+        states.append(backend.observe())
+    outcome = ExecutionOutcome(
+        final_state=states[-1],
+        tracking_rmse_m=float(np.sqrt(rmse_sq / max(n_chunks, 1))),
+        duration_s=times[-1],
+        aborted=aborted,
+        info=info,
+    )
+    return np.asarray(times), states, outcome
+
+
+def _resample(reference: ReferenceTrajectory, step: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N,), (N, 7), (N,) samples of ``reference`` at ``k * step`` (and at its last time)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    t = reference.times.numpy().astype(np.float64)
+    P = reference.poses.numpy().astype(np.float64)
+    g = reference.gripper.numpy().astype(np.float64)
+    grid = np.arange(0.0, t[-1] - 1e-9, step)
+    grid = np.append(grid, t[-1]) if grid.size else np.array([t[0], t[-1]])
+    grid = np.clip(grid, t[0], t[-1])
+    pos = np.stack([np.interp(grid, t, P[:, i]) for i in range(3)], axis=1)
+    q = Slerp(t, Rotation.from_quat(P[:, 3:], scalar_first=True))(grid).as_quat(scalar_first=True)
+    # the gripper command is a step signal: hold the value of the knot at or before each sample
+    idx = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(t) - 1)
+    return grid, np.concatenate([pos, q], axis=1), g[idx]
+
+
+@dataclasses.dataclass
+class DemoRunStats:
+    """What a demonstration run did: instances used, executions, skill-effect outcomes."""
+
+    instances: int = 0
+    executions: int = 0
+    effect_ok: dict[str, int] = dataclasses.field(default_factory=dict)
+    effect_total: dict[str, int] = dataclasses.field(default_factory=dict)
+    tasks_solved: int = 0
+    wall_s: float = 0.0
+
+
+def generate_demonstrations(
+    app: Application,
+    seed: int = 0,
+    demos_per_branch: int = 2,
+    rate_hz: float = 25.0,
+    max_instances: int = 200,
+    max_steps: int = 10,
+    backend: Backend | None = None,
+    only: Iterable[tuple[str, str]] | None = None,
+    stats: DemoRunStats | None = None,
+) -> list[Demonstration]:
+    """Record ``demos_per_branch`` successful demonstrations of every (skill, branch) of ``app``.
+
+    Instances are sampled in order; the expert's plan is followed on each and an execution is recorded
+    whenever its (skill, branch) still lacks demonstrations (others are executed without recording).
+    Stops when every pair is covered or after ``max_instances``.
+
+    Args:
+        only: restrict to these (skill, branch) pairs.
+        stats: filled with counts if given.
+
+    Returns:
+        the demonstrations, grouped by skill and branch in ``app.skill_branches()`` order.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    wanted = list(only) if only is not None else app.skill_branches()
+    for s, b in wanted:
+        app.check_skill(s, b)
+    need = {pair: demos_per_branch for pair in wanted}
+    got: dict[tuple[str, str], list[Demonstration]] = {pair: [] for pair in wanted}
+    be = backend if backend is not None else app.make_backend()
+    stats = stats if stats is not None else DemoRunStats()
+    for i in range(max_instances):
+        if all(v <= 0 for v in need.values()):
+            break
+        inst = app.sample_instance(seed * 100_000 + i)
+        state = be.reset(inst)
+        stats.instances += 1
+        for n in range(max_steps):
+            try:
+                decision = app.expert_decision(state, inst.goal)
+            except TaskFailedError:
+                break
+            if decision is None:
+                stats.tasks_solved += 1
+                break
+            rng = np.random.default_rng([seed, i, n])
+            ref = app.expert_reference(*decision, state, inst.goal, rng)
+            if need.get(decision, 0) > 0:
+                times, states, outcome = record_execution(be, ref, rate_hz)
+            else:
+                outcome = be.execute(ref)
+                states = None
+            after = outcome.final_state
+            ok = (not outcome.aborted) and app.skill_effect_reached(*decision, state, after)
+            key = f"{decision[0]}/{decision[1]}"
+            stats.executions += 1
+            stats.effect_total[key] = stats.effect_total.get(key, 0) + 1
+            stats.effect_ok[key] = stats.effect_ok.get(key, 0) + int(ok)
+            if states is not None and ok:
+                got[decision].append(
+                    Demonstration.from_states(
+                        decision[0],
+                        decision[1],
+                        times,
+                        states,
+                        seed=int(inst.seed),
+                        success=True,
+                        goal=inst.goal,
+                    )
+                )
+                need[decision] -= 1
+            state = after
+    stats.wall_s = time.perf_counter() - t0
+    return [d for pair in wanted for d in got[pair]]
+
+
+def states_tensor(states: list[State]) -> torch.Tensor:
+    """(T, 8) robot vectors of ``states``."""
+    return torch.stack([s.robot_vector() for s in states])
