@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
+from gtn_torch.backends.application import TaskFailedError
 from gtn_torch.errors import GtnInputError
 from gtn_torch.state import State
 
@@ -66,7 +67,10 @@ class SimulatedOperator(Operator):
         self.application = application
 
     def truth(self, state: State, goal: State) -> tuple[str, str] | None:
-        return self.application.expert_decision(state, goal)
+        try:
+            return self.application.expert_decision(state, goal)
+        except TaskFailedError:
+            return None  # nothing can recover the task: the person says "stop"
 
     def choose_skill(self, state: State, goal: State, candidates: Mapping[str, float]) -> str:
         d = self.truth(state, goal)
