@@ -108,7 +108,7 @@ class ToyApp:
             return ("attach", "default") if state.facts["standing"] else ("re_orient", "default")
         return "drop", "default"
 
-    def execute(self, skill: str, branch: str, state: State) -> ExecutionOutcome:
+    def execute(self, skill: str, branch: str, state: State, goal: State | None = None) -> ExecutionOutcome:
         d = state.to_dict()
         cap = d["objects"]["cap"]
         holding = state.gripper == 1.0

@@ -26,7 +26,7 @@ sys.path.insert(0, {str(TESTS)!r})
 from test_coordinator import ToyApp, make_coordinator
 from gtn_torch.coordination import Journal, SimulatedOperator
 app = ToyApp()
-slow = lambda skill, branch, state: (time.sleep(0.03), app.execute(skill, branch, state))[1]
+slow = lambda skill, branch, state, goal=None: (time.sleep(0.03), app.execute(skill, branch, state))[1]
 coord = make_coordinator(app, SimulatedOperator(app), journal=Journal(sys.argv[1]))
 coord.execute_skill = slow
 for seed in range({N_EPISODES}):

@@ -39,7 +39,7 @@ from gtn_torch.selectors.logistic import LogisticSelector
 from gtn_torch.skills.spec import SkillSpec
 from gtn_torch.state import State
 
-ExecuteSkill = Callable[[str, str, State], ExecutionOutcome]
+ExecuteSkill = Callable[[str, str, State, State], ExecutionOutcome]  # (skill, branch, state, goal)
 GroundTruth = Callable[[State, State], "tuple[str, str] | None"]
 
 
@@ -124,6 +124,8 @@ class EpisodeResult:
     wrong_skill_answers: int = 0
     wrong_branch_answers: int = 0
     plan: list[tuple[str, str | None]] = dataclasses.field(default_factory=list)
+    # method-specific numbers (e.g. TMP search time and rollouts, MAN rules fired); plain JSON values
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def n_steps(self) -> int:
@@ -460,7 +462,7 @@ class Coordinator:
             branch_ok = None if btruth is None else branch == btruth
 
             # ---- execute and observe
-            outcome = self.execute_skill(skill, branch, state)
+            outcome = self.execute_skill(skill, branch, state, goal)
             res.plan.append((skill, branch))
             res.steps.append(
                 StepRecord(

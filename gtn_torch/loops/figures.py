@@ -109,3 +109,52 @@ def plot_inputs_per_block(
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def branch_selector_regions(coordinator, start_states, skill: str | None = None, margin: float = 0.05) -> plt.Figure:
+    """Decision regions of one skill's branch selector over the x-y position of its first object.
+
+    Args:
+        coordinator: holds ``branch_selectors``, ``branch_feature`` and ``skills``.
+        start_states: skill -> [(State, branch)] (e.g. the demonstrations' start states); the first
+            state of ``skill`` is the slice's base state, all of them are drawn as samples.
+        skill: which skill (default: the one with the most branches).
+    """
+    import dataclasses
+
+    skills = coordinator.skills
+    skill = skill or max(skills, key=lambda s: (len(skills[s].branches), s))
+    spec = skills[skill]
+    selector = coordinator.branch_selectors[skill]
+    pairs = list(start_states.get(skill, ()))
+    if not spec.objects or not pairs or getattr(selector, "needs_state", False):
+        fig, ax = plt.subplots(figsize=(4, 2))
+        ax.text(0.5, 0.5, f"no feature-space slice for {skill!r}", ha="center", va="center")
+        ax.axis("off")
+        return fig
+    obj = spec.objects[0]
+    xy = np.array([s.object_pose(obj)[:2].numpy() for s, _ in pairs])
+    lo, hi = xy.min(0) - margin, xy.max(0) + margin
+    base = pairs[0][0]
+
+    def features_at(x: float, y: float) -> torch.Tensor:
+        pose = base.object_pose(obj).clone()
+        pose[0], pose[1] = x, y
+        moved = dataclasses.replace(base, objects={**base.objects, obj: pose})
+        return coordinator.branch_feature(moved, spec)
+
+    def predict(feats: torch.Tensor) -> torch.Tensor:
+        return torch.stack([selector.predict_proba(f) for f in feats])
+
+    samples = [(float(s.object_pose(obj)[0]), float(s.object_pose(obj)[1]), b) for s, b in pairs]
+    return plot_decision_regions(
+        predict,
+        features_at,
+        (float(lo[0]), float(hi[0])),
+        (float(lo[1]), float(hi[1])),
+        list(selector.classes),
+        samples=samples,
+        resolution=40,
+        axis_labels=(f"{obj} x [m]", f"{obj} y [m]"),
+        title=f"branch selector of {skill!r} ({selector.n_samples} samples)",
+    )

@@ -156,7 +156,7 @@ class OnlineLearningLoop:
     @staticmethod
     def _summary(train: list[EpisodeResult], test: list[EpisodeResult], wall_s: float) -> dict[str, Any]:
         decisions = [t for r in train + test for t in r.decision_times_s]
-        refits = [t for r in train for t in r.refit_times_s]
+        refits = [t for r in train for t in r.refit_times_s if t > 0]  # steps that refit
         last5 = train[-5:]
         return {
             "human_inputs": sum(r.human_inputs for r in train),

@@ -158,12 +158,20 @@ def validate_demos(
     return obs, frames
 
 
-def frames_from_state(state: State, spec: SkillSpec) -> torch.Tensor:
-    """(P, 7) frame poses of a skill in a state: the end-effector pose, then the poses of ``spec.objects``."""
-    return torch.stack([state.ee_pose] + [state.object_pose(o) for o in spec.objects])
+def frames_from_state(state: State, spec: SkillSpec, goal: State | None = None) -> torch.Tensor:
+    """(P, 7) frame poses of a skill in a state: the end-effector pose, the poses of ``spec.objects``,
+    then the goal poses of ``spec.goal_objects`` (which need ``goal``)."""
+    poses = [state.ee_pose] + [state.object_pose(o) for o in spec.objects]
+    if spec.goal_objects:
+        if goal is None:
+            raise GtnInputError(f"skill {spec.name!r} has goal frames {list(spec.goal_objects)}: it needs the goal")
+        poses += [goal.object_pose(o) for o in spec.goal_objects]
+    return torch.stack(poses)
 
 
-def demo_from_states(states: Sequence[State], spec: SkillSpec, branch: str, dt: float) -> SkillDemo:
+def demo_from_states(
+    states: Sequence[State], spec: SkillSpec, branch: str, dt: float, goal: State | None = None
+) -> SkillDemo:
     """A SkillDemo from a recorded state sequence: frames from ``states[0]``, observations
     ``robot_vector()``.
     """
@@ -171,4 +179,4 @@ def demo_from_states(states: Sequence[State], spec: SkillSpec, branch: str, dt: 
         raise GtnInputError("states: expected a non-empty sequence of State")
     spec.branch_index(branch)
     obs = torch.stack([s.robot_vector() for s in states])
-    return SkillDemo(observations=obs, frames=frames_from_state(states[0], spec), branch=branch, dt=dt)
+    return SkillDemo(observations=obs, frames=frames_from_state(states[0], spec, goal), branch=branch, dt=dt)

@@ -1,0 +1,2 @@
+# The MuJoCo Franka Panda cell of the task (the application builds it).
+kind: mujoco

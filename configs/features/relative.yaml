@@ -1,0 +1,10 @@
+# Relative-frame features (the paper): v = chain of frame-to-frame transforms, h = (h_tG, v_G).
+branch:
+  _target_: gtn_torch.features.factories.relative_frame_chain
+  _partial_: true
+  rotation: quat          # quat (3+4 per transform, w >= 0) | logmap (3+3)
+edge:
+  _target_: gtn_torch.features.factories.edge_feature
+  _partial_: true
+  rotation: quat
+  translation: world

@@ -1,0 +1,1 @@
+root_dir: ${out_dir}/tensorboard

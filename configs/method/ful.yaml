@@ -1,0 +1,5 @@
+# @package _global_
+# FUL: as GTN, but both selectors see the full world-frame state instead of relative frames.
+defaults:
+  - override /features: full
+method: ful

@@ -1,0 +1,40 @@
+# The main job: learn skills from demonstrations, then teach the task network online (Alg. 1) with an
+# operator, then a frozen test phase. `python experiments/run.py` runs it on its defaults.
+defaults:
+  - _self_
+  - task: bin_sorting
+  - features: relative
+  - selector: logistic
+  - operator: simulated
+  - backend: mujoco
+  - logger: tensorboard
+  - method: gtn           # after features/selector: a method may override them
+  - experiment: null      # last: an experiment file overrides everything above
+
+seed: 0
+threads: 1                # torch threads: these are small matrices, one thread avoids spin overhead
+out_dir: ${hydra:runtime.output_dir}
+
+skills:
+  executor: learned        # learned (the paper) | expert (scripted skills: isolates coordination)
+  demos_per_branch: 2
+  demo_seed: 0
+  cache_dir: ${oc.env:GTN_CACHE,${hydra:runtime.cwd}/data_cache}
+  fit: {max_iter: 50, reg: 1.0e-5, shrinkage: 0.5}
+  retrieval: {}
+
+coordinator:
+  rho_edge: 0.8
+  rho_branch: 0.8
+  max_steps: 12
+  min_samples: 0
+  novelty_threshold: 3.0   # beyond the paper: a state unlike the node's data makes the robot ask
+  checkpoint_every: 1
+
+loop:
+  n_train: 20
+  n_test: 20
+  train_seed: 0
+  test_seed: 100000
+  figure_every: 5
+  progress: true

@@ -1,0 +1,150 @@
+"""The main job: demonstrations -> skill models -> online human-in-the-loop learning -> frozen test.
+
+    python experiments/run.py                      # bin sorting, GTN, simulated operator, 20 + 20 executions
+    python experiments/run.py task=assembly        # the other application
+    python experiments/run.py method=tph           # a baseline is a config swap
+    python experiments/run.py operator=terminal    # you answer the robot's questions
+    python experiments/run.py -m seed=0,1,2 hydra/launcher=joblib   # a local parallel sweep
+
+Prints a summary table and, as its last line, one JSON object with the run's figures.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from pathlib import Path
+
+import hydra
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from rich.console import Console
+from rich.table import Table
+
+from gtn_torch.backends.mujoco.apps import make_application
+from gtn_torch.coordination.coordinator import CoordinatorConfig
+from gtn_torch.loops.figures import branch_selector_regions, plot_inputs_per_block
+from gtn_torch.loops.online import LoopConfig, OnlineLearningLoop
+from gtn_torch.pipeline import build_coordinator, make_skill_executor, prepare_demonstrations, start_states_by_skill
+from gtn_torch.skills.library import SkillLibrary
+
+log = logging.getLogger("gtn_torch.run")
+
+
+def run(cfg: DictConfig) -> dict:
+    """Run one (task, method, seed) and return its summary (also used by tests and sweeps)."""
+    torch.set_num_threads(int(cfg.threads))
+    out_dir = Path(cfg.out_dir)
+    app = make_application(cfg.task.name, OmegaConf.to_container(cfg.task.params, resolve=True))
+    facts = OmegaConf.to_container(cfg.task.facts, resolve=True)
+
+    demos, demo_path = prepare_demonstrations(
+        app, cfg.skills.cache_dir, cfg.skills.demos_per_branch, cfg.skills.demo_seed
+    )
+    t0 = time.perf_counter()
+    library = SkillLibrary.fit(
+        app.skills,
+        demos,
+        retrieval=OmegaConf.to_container(cfg.skills.retrieval, resolve=True),
+        **OmegaConf.to_container(cfg.skills.fit, resolve=True),
+    )
+    skill_fit_s = time.perf_counter() - t0
+    library.save(out_dir / "skills")
+    log.info("learned %d skill models from %d demos in %.2f s", len(app.skills), len(demos), skill_fit_s)
+
+    backend = app.make_backend()
+    execute = make_skill_executor(backend, library, app, cfg.skills.executor)
+    branch_feature = instantiate(cfg.features.branch)(skills=app.skills, facts=facts)
+    edge_feature = instantiate(cfg.features.edge)(skills=app.skills, facts=facts)
+    selector_factory = instantiate(cfg.selector.branch)(library=library)
+    coordinator = build_coordinator(
+        app,
+        demos,
+        execute,
+        instantiate(cfg.operator)(app),
+        branch_feature,
+        edge_feature,
+        selector_factory,
+        edge_selector_params=OmegaConf.to_container(cfg.selector.edge_params, resolve=True),
+        config=CoordinatorConfig(**OmegaConf.to_container(cfg.coordinator, resolve=True)),
+        journal_dir=out_dir / "journal",
+    )
+    starts = start_states_by_skill(demos)
+    seed_offset = int(cfg.seed) * 1_000_000
+    loop_cfg = OmegaConf.to_container(cfg.loop, resolve=True)
+    loop_cfg["train_seed"] += seed_offset
+    loop_cfg["test_seed"] += seed_offset
+    loop = OnlineLearningLoop(
+        coordinator,
+        app.sample_instance,
+        backend,
+        cfg.logger.root_dir,
+        LoopConfig(**loop_cfg),
+        hparams={
+            "task": cfg.task.name,
+            "method": cfg.method,
+            "seed": int(cfg.seed),
+            "operator": str(cfg.operator._target_).rsplit(".", 1)[-1],
+            "executor": cfg.skills.executor,
+        },
+        extra_figures=lambda c: {"selectors/branch_regions": branch_selector_regions(c, starts)},
+    )
+    result = loop.run()
+    summary = dict(result.summary)
+    summary.update(
+        task=cfg.task.name,
+        method=cfg.method,
+        seed=int(cfg.seed),
+        skill_fit_s=skill_fit_s,
+        demos=len(demos),
+        demo_file=str(demo_path),
+        logdir=result.logdir,
+    )
+    blocks = summary["blocks"]
+    fig = plot_inputs_per_block(
+        {"skill": [b["inputs_network"] for b in blocks], "branch": [b["inputs_branch"] for b in blocks]},
+        OmegaConf.to_container(cfg.task.paper_inputs_per_block, resolve=True),
+        title=f"{cfg.task.name} / {cfg.method}: human inputs per 5 executions (paper hatched)",
+    )
+    fig.savefig(out_dir / "inputs_per_block.png")
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def print_summary(summary: dict) -> None:
+    console = Console()
+    table = Table(title=f"{summary['task']} / {summary['method']} / seed {summary['seed']}")
+    for col in ("executions", "network inputs", "branch inputs", "lowest confidence", "success"):
+        table.add_column(col, justify="right")
+    for b in summary["blocks"]:
+        low = b["lowest_confidence"]
+        table.add_row(
+            b["executions"],
+            str(b["inputs_network"]),
+            str(b["inputs_branch"]),
+            "-" if math.isnan(low) else f"{low:.2f}",
+            f"{b['success']:.0%}",
+        )
+    console.print(table)
+    console.print(
+        f"human inputs {summary['human_inputs']} (last 5: {summary['human_inputs_last5']}), "
+        f"test task success {summary['test_task_success']:.0%} (needs a human: {summary['test_needs_human']}), "
+        f"decision {summary['decision_ms']:.1f} ms (p95 {summary['decision_ms_p95']:.1f}), "
+        f"refit {summary['refit_ms']:.1f} ms, skills learned in {summary['skill_fit_s']:.2f} s"
+    )
+    console.print(f"TensorBoard: tensorboard --logdir {summary['logdir']}")
+
+
+@hydra.main(version_base="1.3", config_path="../configs", config_name="run")
+def main(cfg: DictConfig) -> float:
+    summary = run(cfg)
+    print_summary(summary)
+    print(json.dumps({k: v for k, v in summary.items() if k != "blocks"}))
+    return float(summary["test_task_success"])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,187 @@
+"""The whole pipeline as plain functions: demonstrations -> skill models -> coordinator -> online loop.
+
+Hydra entry points (``experiments/``) and users' own scripts compose these; nothing here imports
+Hydra. Each function takes ready objects (an ``Application``, a ``SkillLibrary``, feature extractors,
+selector factories) so every ablation is a different argument, not a different code path.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from gtn_torch.backends.application import Application, TaskFailedError
+from gtn_torch.backends.base import Backend, ExecutionOutcome
+from gtn_torch.coordination.coordinator import Coordinator, CoordinatorConfig, build_branch_selectors
+from gtn_torch.coordination.gtn import GeometricTaskNetwork
+from gtn_torch.coordination.journal import Journal, resume
+from gtn_torch.coordination.operators import Operator
+from gtn_torch.data import Demonstration, load_demonstrations, save_demonstrations
+from gtn_torch.errors import GtnInputError
+from gtn_torch.features.extractors import FeatureExtractor
+from gtn_torch.selectors.base import Selector
+from gtn_torch.selectors.precondition import GaussianPreconditionSelector
+from gtn_torch.skills.library import SkillLibrary
+from gtn_torch.skills.spec import SkillSpec
+from gtn_torch.state import State
+
+log = logging.getLogger(__name__)
+
+ExecuteSkill = Callable[[str, str, State, State], ExecutionOutcome]  # (skill, branch, state, goal)
+
+
+def prepare_demonstrations(
+    app: Application, cache_dir: str | Path, demos_per_branch: int = 2, seed: int = 0
+) -> tuple[list[Demonstration], Path]:
+    """Load the application's demonstrations from ``cache_dir``, or record them with the scripted
+    demonstrator and save them there first (HDF5; the file name holds application, count and seed)."""
+    from gtn_torch.backends.mujoco.demonstrator import generate_demonstrations
+
+    path = Path(cache_dir) / f"{app.name}_demos_n{demos_per_branch}_seed{seed}.h5"
+    if path.exists():
+        return load_demonstrations(path), path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    log.info("recording %d demonstrations per branch of %s (seed %d)", demos_per_branch, app.name, seed)
+    t0 = time.perf_counter()
+    demos = generate_demonstrations(app, seed=seed, demos_per_branch=demos_per_branch)
+    save_demonstrations(path, demos)
+    log.info("recorded %d demonstrations in %.1f s -> %s", len(demos), time.perf_counter() - t0, path)
+    return demos, path
+
+
+def start_states_by_skill(demos: Sequence[Demonstration]) -> dict[str, list[tuple[State, str]]]:
+    """skill -> [(state at the start of a demonstration, its branch)]: the branch selectors' first data."""
+    out: dict[str, list[tuple[State, str]]] = {}
+    for demo in demos:
+        out.setdefault(demo.skill, []).append((demo.states()[0], demo.branch))
+    return out
+
+
+def make_skill_executor(
+    backend: Backend, library: SkillLibrary | None = None, app: Application | None = None, kind: str = "learned"
+) -> ExecuteSkill:
+    """``(skill, branch, state, goal) -> ExecutionOutcome`` on ``backend``.
+
+    ``kind="learned"`` retrieves the reference from the learned skill models (the paper's system);
+    ``kind="expert"`` uses the application's scripted skills (an oracle ablation that isolates the
+    coordination from skill learning).
+    """
+    if kind == "learned":
+        if library is None:
+            raise GtnInputError("make_skill_executor: kind='learned' needs a SkillLibrary")
+
+        def execute(skill: str, branch: str, state: State, goal: State) -> ExecutionOutcome:
+            return backend.execute(library.reference(skill, branch, state))
+
+    elif kind == "expert":
+        if app is None:
+            raise GtnInputError("make_skill_executor: kind='expert' needs the Application")
+
+        def execute(skill: str, branch: str, state: State, goal: State) -> ExecutionOutcome:
+            return backend.execute(app.expert_reference(skill, branch, state, goal))
+
+    else:
+        raise GtnInputError(f"make_skill_executor: kind must be 'learned' or 'expert', got {kind!r}")
+    return execute
+
+
+def safe_ground_truth(app: Application) -> Callable[[State, State], tuple[str, str] | None]:
+    """The application's expert decision, with an unrecoverable state reported as "stop"."""
+
+    def truth(state: State, goal: State) -> tuple[str, str] | None:
+        try:
+            return app.expert_decision(state, goal)
+        except TaskFailedError:
+            return None
+
+    return truth
+
+
+def logistic_selector_factory(library: SkillLibrary | None = None, **params: Any) -> Callable[[SkillSpec], Selector]:
+    """``spec -> LogisticSelector`` over the skill's branches (the paper's branch selector)."""
+    from gtn_torch.selectors.logistic import LogisticSelector
+
+    return lambda spec: LogisticSelector(spec.branches, **params)
+
+
+def precondition_selector_factory(
+    library: SkillLibrary | None = None, **params: Any
+) -> Callable[[SkillSpec], Selector]:
+    """``spec -> GaussianPreconditionSelector``: each branch's first-component likelihood (TPH)."""
+    if library is None:
+        raise GtnInputError("the precondition (TPH) branch selector needs the learned SkillLibrary")
+
+    def make(spec: SkillSpec) -> Selector:
+        return GaussianPreconditionSelector(
+            spec.branches, loglik_fn=lambda state: library.branch_start_loglik(spec.name, state), **params
+        )
+
+    return make
+
+
+def build_coordinator(
+    app: Application,
+    demos: Sequence[Demonstration],
+    execute_skill: ExecuteSkill,
+    operator: Operator,
+    branch_feature: FeatureExtractor,
+    edge_feature: FeatureExtractor,
+    branch_selector_factory: Callable[[SkillSpec], Selector],
+    edge_selector_params: Mapping[str, Any] | None = None,
+    config: CoordinatorConfig | None = None,
+    journal_dir: str | Path | None = None,
+    resume_if_possible: bool = True,
+) -> Coordinator:
+    """Alg. 1 for ``app``: branch selectors from the demos, an empty GTN, and (optionally) a journal.
+
+    With ``journal_dir`` holding a checkpoint and ``resume_if_possible``, the GTN and selectors are
+    rebuilt from checkpoint + journal, so a killed run continues with everything it was taught.
+    """
+    journal = None
+    if journal_dir is not None and resume_if_possible and (Path(journal_dir) / "checkpoint.json").exists():
+        kwargs = {}
+        probe = branch_selector_factory(next(iter(app.skills.values())))
+        if isinstance(probe, GaussianPreconditionSelector):
+            kwargs = {n: {"loglik_fn": branch_selector_factory(s).loglik_fn} for n, s in app.skills.items()}
+        state = resume(journal_dir, selector_kwargs=kwargs)
+        gtn, selectors, journal = state.gtn, state.branch_selectors, state.journal
+        log.info("resumed from %s: %d journal lines replayed", journal_dir, state.replayed)
+        episodes_done = len(state.episodes_completed)
+    else:
+        gtn = GeometricTaskNetwork(edge_feature, selector_params=dict(edge_selector_params or {}))
+        selectors = build_branch_selectors(
+            app.skills, start_states_by_skill(demos), branch_feature, branch_selector_factory
+        )
+        if journal_dir is not None:
+            journal = Journal(journal_dir)
+        episodes_done = 0
+    coordinator = Coordinator.for_application(
+        app,
+        gtn,
+        selectors,
+        branch_feature,
+        operator,
+        execute_skill,
+        ground_truth=safe_ground_truth(app),
+        config=config,
+        journal=journal,
+    )
+    coordinator.episodes_run = episodes_done
+    return coordinator
+
+
+def terminal_operator(application: Application, **kwargs: Any) -> Operator:
+    """A person at this terminal answers (same call signature as the simulated operators)."""
+    from gtn_torch.coordination.operators import TerminalOperator
+
+    return TerminalOperator(application.skills, **kwargs)
+
+
+def replay_operator(application: Application, path: str, fallback: str | None = "simulated") -> Operator:
+    """Replay the answers of a journal file; questions it has no answer for go to the simulated operator."""
+    from gtn_torch.coordination.operators import ReplayOperator, SimulatedOperator
+
+    return ReplayOperator(path, fallback=SimulatedOperator(application) if fallback == "simulated" else None)

@@ -1,0 +1,132 @@
+"""Skill retrieval: skill model + branch + new frames + start state -> reference trajectory.
+
+The path (algorithm.md §6):
+
+1. the branch's components as world Gaussians for the new frames (product over frames, on R^3 x S^3);
+2. the branch-restricted explicit-duration Viterbi with only the start (optionally the goal) observed
+   gives the component sequence ``k_1..k_T``;
+3. the Gaussian sequence ``N(mu_{k_t}, Sigma_{k_t})`` is expressed in one tangent space — at the start
+   observation ``x_0`` (positions relative to it, orientation as a rotation vector in the body
+   convention, first-order covariance transport ``J Sigma J^T``) — and tracked by finite-horizon LQR
+   with a double integrator per tangent coordinate;
+4. the LQR states are mapped back with ``Exp_{x_0}`` into poses and a gripper command.
+
+One tangent space is exact for positions and the gripper and first-order for orientations; skills turn
+the hand by well under 180 degrees from its start, where ``Log_{x_0}`` is smooth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+
+from gtn_torch.backends.base import ReferenceTrajectory
+from gtn_torch.control.lqr import track_gaussians
+from gtn_torch.errors import GtnInputError
+from gtn_torch.geometry.frames import Frames
+from gtn_torch.skills.tp_hsmm import TPHSMM
+from gtn_torch.skills.viterbi import endpoint_log_obs, hsmm_viterbi, left_to_right_chain
+
+
+@dataclasses.dataclass
+class Retrieval:
+    """A retrieved skill execution.
+
+    Attributes:
+        reference: the low-level controller's reference (times, poses (T, 7), gripper (T,)).
+        observations: (T, E) the reference on the model's manifold (E = 8 for pose + gripper).
+        components: (T,) component index per step (Viterbi).
+        mu: (K, E) world means of the branch's components; Sigma: (K, d, d) tangent covariances.
+    """
+
+    reference: ReferenceTrajectory
+    observations: torch.Tensor
+    components: torch.Tensor
+    mu: torch.Tensor
+    Sigma: torch.Tensor
+
+
+def retrieve(
+    model: TPHSMM,
+    branch: str | int,
+    frames: Frames | torch.Tensor,
+    start: torch.Tensor,
+    goal: torch.Tensor | None = None,
+    n_steps: int | None = None,
+    control_cost: float = 1e-5,
+    duration_sigmas: float = 4.0,
+) -> Retrieval:
+    """Retrieve one execution of ``branch`` of ``model`` in the situation given by ``frames``.
+
+    Args:
+        model: a learned skill model on a manifold with at most one quaternion block.
+        branch: branch name or index.
+        frames: the skill's P frames in the new situation (poses (P, 7) or ``Frames``).
+        start: (E,) observation at the start (for the robot: ``State.robot_vector()``).
+        goal: optional (E,) observation the execution should end at.
+        n_steps: length of the reference in model steps (``model.dt_s`` each); default: the sum of the
+            branch's mean durations.
+        control_cost: LQR weight on squared accelerations (tangent units per s^2); smaller tracks the
+            Gaussians more tightly.
+        duration_sigmas: the Viterbi's longest duration per component is ``mean + this * std``.
+
+    Returns:
+        :class:`Retrieval`.
+    """
+    manifold = model.manifold
+    start = manifold.validate(torch.as_tensor(start, dtype=torch.float64), name="start")
+    if start.shape != (manifold.embed_dim,):
+        raise GtnInputError(f"start: expected shape ({manifold.embed_dim},), got {tuple(start.shape)}")
+    b = model.branch_index(branch)
+    mu, Sigma = model.world_gaussians(frames, b)  # (K, E), (K, d, d)
+    K = mu.shape[0]
+    dur_mean, dur_std = model.duration_mean(b), model.duration_std(b)
+    T = int(n_steps) if n_steps is not None else max(K, int(round(float(dur_mean.sum()))))
+    d_max = max(int(math.ceil(float((dur_mean + duration_sigmas * dur_std).max()))), math.ceil(T / K))
+    if T < K:
+        raise GtnInputError(f"n_steps: expected at least {K} steps (one per component), got {T}")
+
+    # Log-likelihood of the observed endpoints under each component (the Viterbi's b~ at t=1 and t=T).
+    u_start = manifold.log(mu, start.expand_as(mu))
+    chol = torch.linalg.cholesky(Sigma)
+    log_start = _gaussian_logpdf(u_start, chol)
+    log_goal = None
+    if goal is not None:
+        goal = manifold.validate(torch.as_tensor(goal, dtype=torch.float64), name="goal")
+        log_goal = _gaussian_logpdf(manifold.log(mu, goal.expand_as(mu)), chol)
+    log_obs = endpoint_log_obs(T, log_start, log_goal)
+    log_init, log_trans, log_final = left_to_right_chain(K)
+    log_dur = model.log_duration_pmf(b, d_max)
+    components, _ = hsmm_viterbi(log_obs, log_init, log_trans, log_dur, log_final)
+
+    # The Gaussian sequence in the tangent space at the start, then LQR.
+    u_k, J = manifold.log_with_jacobian(start.expand_as(mu), mu)  # (K, d), (K, d, d)
+    S_k = J @ Sigma @ J.transpose(-1, -2)
+    S_k = 0.5 * (S_k + S_k.transpose(-1, -2))
+    solution = track_gaussians(u_k[components], S_k[components], torch.zeros_like(u_k[0]), model.dt_s, control_cost)
+    d = u_k.shape[-1]
+    tangent = solution.x[:, :d]
+    observations = manifold.exp(start.expand(T, -1), tangent)
+    reference = _to_reference(observations, model.dt_s, manifold)
+    return Retrieval(reference, observations, components, mu, Sigma)
+
+
+def _gaussian_logpdf(u: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
+    """log N(u | 0, L L^T); u: (..., d), chol: (..., d, d) -> (...)."""
+    z = torch.linalg.solve_triangular(chol, u[..., None], upper=False)[..., 0]
+    half_logdet = torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
+    return -0.5 * (z**2).sum(-1) - half_logdet - 0.5 * u.shape[-1] * math.log(2 * math.pi)
+
+
+def _to_reference(observations: torch.Tensor, dt: float, manifold) -> ReferenceTrajectory:
+    """Robot observations (T, 8) ``[pos, quat, gripper]`` -> a controller reference."""
+    if manifold.embed_dim != 8 or manifold.tangent_dim != 7:
+        raise GtnInputError(
+            "retrieval to a robot reference needs the robot pose manifold [position(3), quaternion, gripper(1)]; "
+            f"got {manifold!r}"
+        )
+    T = observations.shape[0]
+    times = torch.arange(T, dtype=torch.float64) * dt
+    return ReferenceTrajectory(times, observations[:, :7].clone(), observations[:, 7].clamp(0.0, 1.0))
