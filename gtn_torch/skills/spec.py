@@ -6,25 +6,37 @@ import dataclasses
 
 from gtn_torch.errors import GtnInputError
 
+SYMMETRY_GROUPS = ("cube", "square_z")
+
 
 @dataclasses.dataclass(frozen=True)
 class SkillSpec:
     """A skill ``a`` with its objects ``O_a`` and branches ``B_a``.
 
     The task-parameter frames of the skill are, in this fixed order, the robot's end-effector pose at
-    the start of the execution followed by the poses of ``objects`` in the initial state.
+    the start of the execution, the poses of ``objects`` in the initial state, then the **goal** poses
+    of ``goal_objects`` (for skills whose motion depends on where the task wants an object, e.g.
+    placing a box in its row slot).
 
     Attributes:
         name: unique skill name, e.g. ``"pick_bin"``.
         objects: names of the objects the skill acts on (``O_a``); their initial poses are frames 1..P-1.
         branches: branch names (``B_a``), e.g. ``("centre", "wall_xp", ...)``; at least one.
         components_per_branch: length of each branch's left-to-right chain of HSMM components.
+        goal_objects: objects whose pose in the task's goal state is a frame too (after ``objects``).
+        object_symmetries: optional ``(object, symmetry)`` pairs for objects whose pose is only defined
+            up to a rotation group (``"cube"``: the 24 rotations of a cube; ``"square_z"``: the 4
+            quarter turns about the local z axis). Their frames are canonicalised (the equivalent
+            orientation closest to the world axes) before learning and retrieval, so two demos of the
+            same grasp see the same local frame (see ``gtn_torch.skills.library``).
     """
 
     name: str
     objects: tuple[str, ...]
     branches: tuple[str, ...] = ("default",)
     components_per_branch: int = 6
+    object_symmetries: tuple[tuple[str, str], ...] = ()
+    goal_objects: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.branches:
@@ -35,10 +47,19 @@ class SkillSpec:
             raise GtnInputError(f"skill {self.name!r}: components_per_branch must be >= 1")
         object.__setattr__(self, "objects", tuple(self.objects))
         object.__setattr__(self, "branches", tuple(self.branches))
+        object.__setattr__(self, "goal_objects", tuple(self.goal_objects))
+        sym = tuple((str(o), str(g)) for o, g in self.object_symmetries)
+        for o, g in sym:
+            if o not in self.objects or g not in SYMMETRY_GROUPS:
+                raise GtnInputError(
+                    f"skill {self.name!r}: object_symmetries entry ({o!r}, {g!r}) needs an object of "
+                    f"{list(self.objects)} and a symmetry of {list(SYMMETRY_GROUPS)}"
+                )
+        object.__setattr__(self, "object_symmetries", sym)
 
     @property
     def n_frames(self) -> int:
-        return 1 + len(self.objects)
+        return 1 + len(self.objects) + len(self.goal_objects)
 
     def branch_index(self, branch: str) -> int:
         try:

@@ -452,6 +452,8 @@ class TPHSMM:
         duration_std_min: float = 1.0,
         duration_std_rel: float = 0.1,
         shrinkage: float = 0.5,
+        frame_reg: float | Sequence[float] | torch.Tensor | None = None,
+        lever_arm_rad: float = 0.0,
     ) -> TPHSMM:
         """Learn a TP-HSMM with branches from demonstrations (see the module docstring for the method).
 
@@ -474,6 +476,18 @@ class TPHSMM:
                 added. With ~2 demos per branch a frame's covariance is nearly rank one across demos and
                 falsely confident; shrinkage fixes that (synthetic reaching, 2 demos/branch: mean path error
                 24 cm without, 2 cm with 0.5-0.6). 0 gives plain maximum-likelihood EM.
+            frame_reg: optional extra variance per frame added to the diagonal like ``reg`` (so it is part
+                of ``Sigma``; ``reg`` stays the common part): broadcastable to ``(P, dt)``, e.g. ``(P, 1)``
+                or ``(P, dt)``. A frame's covariance from two demos that started alike is falsely
+                confident about that frame; a floor on the start-pose frame (frame 0) lets it decide the
+                motion only where the object frames are vague (see ``SkillLibrary.fit``).
+            lever_arm_rad: alpha >= 0; adds ``(alpha * |m_p|)^2`` to the position variances of each
+                frame's Gaussian, ``m_p`` its mean position in that frame (needs a first manifold block
+                of 3 Euclidean dims, the positions). It is the first-order spread of a point at distance
+                ``|m_p|`` from a frame whose orientation is uncertain by alpha radians: a frame is
+                trusted near its origin. With two demos that began alike every frame looks equally
+                certain everywhere; this lets the object frame decide near the object and the start
+                frame near the start. 0 (default) disables it.
         """
         manifold = robot_pose_manifold() if manifold is None else manifold
         if not isinstance(spec, SkillSpec):
@@ -487,6 +501,28 @@ class TPHSMM:
         if reg_t.shape != (d,) or not torch.isfinite(reg_t).all() or (reg_t < 0).any():
             raise GtnInputError(
                 f"reg: expected a non-negative float or {d} values (tangent dims), got {reg!r}"
+            )
+        P = spec.n_frames
+        if frame_reg is None:
+            freg = torch.zeros(P, d, dtype=torch.float64)
+        else:
+            try:
+                freg = torch.as_tensor(frame_reg, dtype=torch.float64).expand(P, d).clone()
+            except (RuntimeError, TypeError, ValueError):
+                raise GtnInputError(
+                    f"frame_reg: expected values broadcastable to (P, dt) = ({P}, {d}), got "
+                    f"{tuple(torch.as_tensor(frame_reg).shape) if not isinstance(frame_reg, str) else frame_reg!r}"
+                ) from None
+            if not torch.isfinite(freg).all() or (freg < 0).any():
+                raise GtnInputError(f"frame_reg: expected finite non-negative variances, got {frame_reg!r}")
+        lever = float(lever_arm_rad)
+        if not (math.isfinite(lever) and lever >= 0):
+            raise GtnInputError(f"lever_arm_rad: expected a finite float >= 0, got {lever_arm_rad!r}")
+        if lever > 0 and not (
+            getattr(manifold.blocks[0], "position", False) and manifold.tangent_slices[0] == slice(0, 3)
+        ):
+            raise GtnInputError(
+                f"lever_arm_rad: needs a manifold whose first block is a 3-d position, got {manifold!r}"
             )
         if not 0.0 <= float(shrinkage) <= 1.0:
             raise GtnInputError(f"shrinkage: expected a value in [0, 1], got {shrinkage}")
@@ -504,7 +540,7 @@ class TPHSMM:
         mask = (torch.arange(T)[None] < lengths[:, None]).to(torch.float64)  # (N, T)
         n_steps = float(lengths.sum())
         log_nseg = _log_n_segmentations(lengths, K).sum()
-        reg_m = torch.diag(reg_t)
+        reg_m = torch.diag(reg_t) + torch.diag_embed(freg)  # (P, dt, dt), broadcast over (B, K)
 
         # Initialisation: K equal time bins per demo.
         tt = torch.arange(T, dtype=torch.float64)[None]
@@ -547,6 +583,11 @@ class TPHSMM:
                     -1,
                 )
                 S = (1.0 - shrinkage) * S + shrinkage * torch.diag_embed(target)
+            if lever > 0:
+                r2 = (mu[..., :3] ** 2).sum(-1)  # (B, K, P) squared distance from the frame origin
+                eye3 = torch.zeros(d, dtype=S.dtype)
+                eye3[:3] = 1.0
+                S = S + (lever * lever) * r2[..., None, None] * torch.diag(eye3)
             return mu, S + reg_m, U
 
         def e_step(mu, Sigma, U):
