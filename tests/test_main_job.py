@@ -1,0 +1,85 @@
+"""The main job end to end (Hydra compose API, small settings) and its TensorBoard output."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+
+import run as main_job  # noqa: E402
+
+
+def make_cfg(tmp_path: Path, cache: Path, overrides: list[str]):
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base="1.3"):
+        cfg = compose(
+            "run",
+            overrides=[
+                f"out_dir={tmp_path}",
+                f"skills.cache_dir={cache}",
+                f"logger.root_dir={tmp_path}/tb",
+                "loop.progress=false",
+                *overrides,
+            ],
+        )
+    return cfg
+
+
+@pytest.mark.parametrize("method", ["gtn", "ful", "tph"])
+@pytest.mark.parametrize("task", ["assembly", "bin_sorting"])
+def test_every_method_is_a_config_swap(tmp_path, task, method):
+    cfg = make_cfg(tmp_path, tmp_path, [f"task={task}", f"method={method}"])
+    assert cfg.method == method
+    feature_target = cfg.features.branch._target_
+    selector_target = cfg.selector.branch._target_
+    assert feature_target.endswith("full_state") == (method == "ful")
+    assert selector_target.endswith("precondition_selector_factory") == (method == "tph")
+    OmegaConf.to_container(cfg.task, resolve=True)
+
+
+def event_tags(logdir: str) -> dict[str, list]:
+    acc = EventAccumulator(logdir, size_guidance={"scalars": 0, "tensors": 0, "images": 0})
+    acc.Reload()
+    return {"scalars": acc.Tags()["scalars"], "images": acc.Tags()["images"], "tensors": acc.Tags()["tensors"]}
+
+
+def test_end_to_end_bin_sorting_queries_fall_and_dashboard_is_written(tmp_path, demo_cache):
+    """Coordination on the physical cell with the scripted skills (the oracle-skill ablation)."""
+    cfg = make_cfg(
+        tmp_path,
+        demo_cache,
+        ["task=bin_sorting", "skills.executor=expert", "skills.demos_per_branch=1", "loop.n_train=10",
+         "loop.n_test=3", "loop.figure_every=5"],
+    )
+    summary = main_job.run(cfg)
+    first, second = summary["blocks"][0], summary["blocks"][1]
+    assert first["inputs_network"] + first["inputs_branch"] > second["inputs_network"] + second["inputs_branch"]
+    assert summary["train_task_success"] >= 0.9
+    tags = event_tags(summary["logdir"])
+    for tag in ("train/inputs_network", "train/inputs_branch", "train/lowest_confidence", "train/success",
+                "time/decision_ms", "test/success", "test/task_success"):
+        assert tag in tags["scalars"], tag
+    assert "network/figure" in tags["images"] and "selectors/branch_regions" in tags["images"]
+    assert (tmp_path / "journal" / "journal.jsonl").exists()
+    assert (tmp_path / "inputs_per_block.png").stat().st_size > 1000
+    assert json.loads((tmp_path / "summary.json").read_text())["human_inputs"] == summary["human_inputs"]
+
+
+def test_end_to_end_assembly_with_learned_skills_runs(tmp_path, demo_cache):
+    """The paper's system on the other cell: learned skills executed physically, a short run."""
+    cfg = make_cfg(
+        tmp_path, demo_cache,
+        ["task=assembly", "skills.demos_per_branch=1", "loop.n_train=3", "loop.n_test=1", "loop.figure_every=0"],
+    )
+    summary = main_job.run(cfg)
+    assert summary["human_inputs"] > 0  # an empty network must ask
+    assert (tmp_path / "skills" / "library.json").exists()
+    for key in ("human_inputs", "human_inputs_last5", "test_task_success", "decision_ms", "refit_ms", "logdir"):
+        assert key in summary
