@@ -135,6 +135,7 @@ def print_summary(summary: dict) -> None:
         f"decision {summary['decision_ms']:.1f} ms (p95 {summary['decision_ms_p95']:.1f}), "
         f"refit {summary['refit_ms']:.1f} ms, skills learned in {summary['skill_fit_s']:.2f} s"
     )
+    console.print(f"why the robot asked: {summary['query_reasons']}")
     console.print(f"TensorBoard: tensorboard --logdir {summary['logdir']}")
 
 
@@ -142,7 +143,7 @@ def print_summary(summary: dict) -> None:
 def main(cfg: DictConfig) -> float:
     summary = run(cfg)
     print_summary(summary)
-    print(json.dumps({k: v for k, v in summary.items() if k != "blocks"}))
+    print(json.dumps({k: v for k, v in summary.items() if k not in ("blocks", "query_reasons")}))
     return float(summary["test_task_success"])
 
 

@@ -83,9 +83,7 @@ class OnlineLearningLoop:
         self.config = config or LoopConfig()
         self.hparams = dict(hparams or {})
         self.extra_figures = extra_figures
-        self.logger = TensorBoardLogger(
-            root_dir=str(logdir), name=run_name, version=0, default_hp_metric=False
-        )
+        self.logger = TensorBoardLogger(root_dir=str(logdir), name=run_name, version=0, default_hp_metric=False)
         self.fabric = Fabric(accelerator="cpu", devices=1, loggers=[self.logger])
         self.writer = self.logger.experiment
 
@@ -97,9 +95,7 @@ class OnlineLearningLoop:
         fig, ax = plt.subplots(figsize=(6, 4.5), dpi=100)
         self.coordinator.gtn.draw(ax)
         self.writer.add_figure("network/figure", fig, global_step=step, close=True)
-        self.writer.add_text(
-            "network/dot", "```\n" + self.coordinator.gtn.to_dot() + "\n```", global_step=step
-        )
+        self.writer.add_text("network/dot", "```\n" + self.coordinator.gtn.to_dot() + "\n```", global_step=step)
 
     def _episode(self, instance: TaskInstance, index: int) -> EpisodeResult:
         observed = self.backend.reset(instance)
@@ -158,7 +154,17 @@ class OnlineLearningLoop:
         decisions = [t for r in train + test for t in r.decision_times_s]
         refits = [t for r in train for t in r.refit_times_s if t > 0]  # steps that refit
         last5 = train[-5:]
+        reasons: dict[str, int] = {}
+        for step in (s for r in train for s in r.steps):
+            for kind, reason, asked in (
+                ("network", step.edge_reason, step.edge_queried),
+                ("branch", step.branch_reason, step.branch_queried),
+            ):
+                if asked:
+                    key = f"{kind}:{reason}"
+                    reasons[key] = reasons.get(key, 0) + 1
         return {
+            "query_reasons": reasons,
             "human_inputs": sum(r.human_inputs for r in train),
             "human_inputs_network": sum(r.network_queries for r in train),
             "human_inputs_branch": sum(r.branch_queries for r in train),
@@ -166,14 +172,10 @@ class OnlineLearningLoop:
             "train_task_success": sum(r.success for r in train) / max(len(train), 1),
             "test_task_success": sum(r.success for r in test) / max(len(test), 1),
             "test_needs_human": sum(r.network_queries + r.branch_queries for r in test),
-            "confident_wrong": sum(
-                r.confident_wrong_skills + r.confident_wrong_branches for r in train + test
-            ),
+            "confident_wrong": sum(r.confident_wrong_skills + r.confident_wrong_branches for r in train + test),
             "corrections": sum(r.skill_corrections + r.branch_corrections for r in train),
             "decision_ms": 1e3 * statistics.median(decisions) if decisions else float("nan"),
-            "decision_ms_p95": 1e3 * sorted(decisions)[int(0.95 * (len(decisions) - 1))]
-            if decisions
-            else float("nan"),
+            "decision_ms_p95": 1e3 * sorted(decisions)[int(0.95 * (len(decisions) - 1))] if decisions else float("nan"),
             "refit_ms": 1e3 * statistics.median(refits) if refits else float("nan"),
             "wall_s": wall_s,
             "blocks": summary_table(train),

@@ -57,6 +57,7 @@ def retrieve(
     n_steps: int | None = None,
     control_cost: float = 1e-5,
     duration_sigmas: float = 4.0,
+    crisp_gripper: bool = True,
 ) -> Retrieval:
     """Retrieve one execution of ``branch`` of ``model`` in the situation given by ``frames``.
 
@@ -71,6 +72,11 @@ def retrieve(
         control_cost: LQR weight on squared accelerations (tangent units per s^2); smaller tracks the
             Gaussians more tightly.
         duration_sigmas: the Viterbi's longest duration per component is ``mean + this * std``.
+        crisp_gripper: True (default): the gripper command is open/closed by the mean gripper value of
+            the component the Viterbi is in (so it switches at the step the chain enters the component
+            where the demos switched), instead of the LQR-smoothed value that lags the switch and passes
+            slowly through half-open (a suction cup then grips or releases at an arbitrary moment).
+            Only for the robot manifold's last (gripper) coordinate.
 
     Returns:
         :class:`Retrieval`.
@@ -109,6 +115,8 @@ def retrieve(
     d = u_k.shape[-1]
     tangent = solution.x[:, :d]
     observations = manifold.exp(start.expand(T, -1), tangent)
+    if crisp_gripper and manifold.embed_dim == 8 and manifold.tangent_dim == 7:
+        observations[:, 7] = (mu[components, 7] > 0.5).to(observations.dtype)
     reference = _to_reference(observations, model.dt_s, manifold)
     return Retrieval(reference, observations, components, mu, Sigma)
 

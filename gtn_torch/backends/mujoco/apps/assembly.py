@@ -214,12 +214,15 @@ class Assembly(Application):
 
     def __init__(self, params=None) -> None:
         super().__init__(params)
+        cap = (("cap", "square_z"),)
         self._skills = {
-            "pick": SkillSpec("pick", ("cap",), ("lying", "standing", "boundary")),
-            "re_orient": SkillSpec("re_orient", ("cap",), ("opening_left", "opening_right")),
-            "translate": SkillSpec("translate", ("cap", "platform"), ("default",)),
-            "attach": SkillSpec("attach", ("cap", "peg"), ("default",)),
-            "drop": SkillSpec("drop", ("cap", "pallet"), ("from_top", "from_side")),
+            # components_per_branch: about one per 0.3 s of the mean demonstration; the square cap is
+            # symmetric under quarter turns about its axis, so its frame is canonicalised.
+            "pick": SkillSpec("pick", ("cap",), ("lying", "standing", "boundary"), 18, cap),
+            "re_orient": SkillSpec("re_orient", ("cap",), ("opening_left", "opening_right"), 21, cap),
+            "translate": SkillSpec("translate", ("cap", "platform"), ("default",), 16, cap),
+            "attach": SkillSpec("attach", ("cap", "peg"), ("default",), 18, cap),
+            "drop": SkillSpec("drop", ("cap", "pallet"), ("from_top", "from_side"), 17, cap),
         }
 
     @property

@@ -238,17 +238,20 @@ class BinSorting(Application):
 
     def __init__(self, params=None) -> None:
         super().__init__(params)
+        # components_per_branch: about one per 0.3 s of the mean demonstration (fewer cut the corners of
+        # the approach paths near the bin walls); the box is a cube, so its frame is canonicalised.
+        box = (("box", "cube"),)
         self._skills = {
             "pick_bin": SkillSpec(
-                "pick_bin", ("box", "source_bin"), ("centre", "wall_xp", "wall_xn", "wall_yp", "wall_yn")
+                "pick_bin", ("box", "source_bin"), ("centre", "wall_xp", "wall_xn", "wall_yp", "wall_yn"), 17, box
             ),
-            "scan": SkillSpec("scan", ("box", "scanner"), ("default",)),
+            "scan": SkillSpec("scan", ("box", "scanner"), ("default",), 14, box),
             "press_shift": SkillSpec(
-                "press_shift", ("box", "source_bin"), tuple(f"corner_{c}" for c in CORNERS)
+                "press_shift", ("box", "source_bin"), tuple(f"corner_{c}" for c in CORNERS), 21, box
             ),
-            "flip": SkillSpec("flip", ("box", "flip_station"), ("default",)),
-            "drop_bin": SkillSpec("drop_bin", ("box", "target_bin"), ("default",)),
-            "sort": SkillSpec("sort", ("box", "sort_area"), ("default",)),
+            "flip": SkillSpec("flip", ("box", "flip_station"), ("default",), 31, box),
+            "drop_bin": SkillSpec("drop_bin", ("box", "target_bin"), ("default",), 19, box),
+            "sort": SkillSpec("sort", ("box", "sort_area"), ("default",), 16, box),
         }
 
     @property
