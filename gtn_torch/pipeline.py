@@ -74,7 +74,7 @@ def make_skill_executor(
             raise GtnInputError("make_skill_executor: kind='learned' needs a SkillLibrary")
 
         def execute(skill: str, branch: str, state: State, goal: State) -> ExecutionOutcome:
-            return backend.execute(library.reference(skill, branch, state))
+            return backend.execute(library.reference(skill, branch, state, goal))
 
     elif kind == "expert":
         if app is None:

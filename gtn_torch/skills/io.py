@@ -35,12 +35,7 @@ def save_model(model: TPHSMM, path: str | os.PathLike) -> None:
     meta = {
         "format_version": FORMAT_VERSION,
         "kind": "tp_hsmm",
-        "spec": {
-            "name": spec.name,
-            "objects": list(spec.objects),
-            "branches": list(spec.branches),
-            "components_per_branch": spec.components_per_branch,
-        },
+        "spec": spec.to_json(),
         "manifold": model.manifold.describe(),
         "dt_s": model.dt_s,
         "reg": model.reg.tolist(),  # informative copy; the tensor 'reg' is authoritative
@@ -94,12 +89,9 @@ def load_model(path: str | os.PathLike) -> TPHSMM:
         raise ModelFormatError(f"{path}: field 'kind' is {meta.get('kind')!r}, expected 'tp_hsmm'")
     s = _field(meta, "spec", dict, path)
     try:
-        spec = SkillSpec(
-            name=str(_field(s, "name", str, path)),
-            objects=tuple(_field(s, "objects", list, path)),
-            branches=tuple(_field(s, "branches", list, path)),
-            components_per_branch=int(_field(s, "components_per_branch", int, path)),
-        )
+        for name, typ in (("name", str), ("objects", list), ("branches", list), ("components_per_branch", int)):
+            _field(s, name, typ, path)
+        spec = SkillSpec.from_json(s)
     except GtnInputError as err:
         if isinstance(err, ModelFormatError):
             raise

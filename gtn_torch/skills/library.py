@@ -71,15 +71,18 @@ def canonical_symmetric_pose(pose: torch.Tensor, group: str) -> torch.Tensor:
     return torch.cat([pose[..., :3], quat_canonical(quat_multiply(pose[..., 3:], qg))], -1)
 
 
-def skill_frames(state: State, spec: SkillSpec) -> torch.Tensor:
-    """(P, 7) the frames of ``spec`` in ``state`` (:func:`frames_from_state`), symmetric objects'
-    orientations canonicalised (:func:`canonical_symmetric_pose`)."""
-    frames = frames_from_state(state, spec)
+def skill_frames(state: State, spec: SkillSpec, goal: State | None = None) -> torch.Tensor:
+    """(P, 7) the frames of ``spec`` in ``state`` and ``goal`` (:func:`frames_from_state`), symmetric
+    objects' orientations canonicalised (:func:`canonical_symmetric_pose`)."""
+    frames = frames_from_state(state, spec, goal)
     if spec.object_symmetries:
         frames = frames.clone()
         for obj, group in spec.object_symmetries:
             i = 1 + spec.objects.index(obj)
             frames[i] = canonical_symmetric_pose(frames[i], group)
+            if obj in spec.goal_objects:
+                j = 1 + len(spec.objects) + spec.goal_objects.index(obj)
+                frames[j] = canonical_symmetric_pose(frames[j], group)
     return frames
 
 
@@ -98,7 +101,14 @@ def skill_demos_from_recordings(recordings: Sequence[Any], spec: SkillSpec) -> l
         dt = float(np.median(np.diff(times))) if len(times) > 1 else 0.02
         states = rec.states()
         obs = torch.stack([st.robot_vector() for st in states])
-        out.append(SkillDemo(observations=obs, frames=skill_frames(states[0], spec), branch=rec.branch, dt=dt))
+        out.append(
+            SkillDemo(
+                observations=obs,
+                frames=skill_frames(states[0], spec, getattr(rec, "goal", None)),
+                branch=rec.branch,
+                dt=dt,
+            )
+        )
     return out
 
 
@@ -156,19 +166,20 @@ class SkillLibrary:
         except KeyError:
             raise GtnInputError(f"SkillLibrary: unknown skill {skill!r}; skills are {sorted(self.specs)}") from None
 
-    def retrieve(self, skill: str, branch: str, state: State, goal: torch.Tensor | None = None) -> Retrieval:
-        """Retrieve ``(skill, branch)`` from ``state`` (frames: ee pose + the skill's objects)."""
+    def retrieve(self, skill: str, branch: str, state: State, goal: State | None = None) -> Retrieval:
+        """Retrieve ``(skill, branch)`` from ``state`` (frames: ee pose, the skill's objects, and the goal
+        poses of its ``goal_objects``, which need the task's ``goal``)."""
         spec, model = self._model(skill)
         spec.branch_index(branch)
-        return retrieve(model, branch, skill_frames(state, spec), state.robot_vector(), goal, **self.retrieval)
+        return retrieve(model, branch, skill_frames(state, spec, goal), state.robot_vector(), **self.retrieval)
 
-    def reference(self, skill: str, branch: str, state: State) -> ReferenceTrajectory:
-        return self.retrieve(skill, branch, state).reference
+    def reference(self, skill: str, branch: str, state: State, goal: State | None = None) -> ReferenceTrajectory:
+        return self.retrieve(skill, branch, state, goal).reference
 
-    def branch_start_loglik(self, skill: str, state: State) -> dict[str, float]:
+    def branch_start_loglik(self, skill: str, state: State, goal: State | None = None) -> dict[str, float]:
         """Log-likelihood of ``state`` under each branch's first component (the TPH baseline)."""
         spec, model = self._model(skill)
-        ll = model.branch_start_loglik(skill_frames(state, spec), state.robot_vector())
+        ll = model.branch_start_loglik(skill_frames(state, spec, goal), state.robot_vector())
         return {b: float(v) for b, v in zip(model.branches, ll)}
 
     # ---------------------------------------------------------------------------------- persistence
@@ -180,14 +191,7 @@ class SkillLibrary:
             save_model(model, directory / f"{name}.safetensors")
         meta = {
             "format_version": LIBRARY_FORMAT_VERSION,
-            "skills": {
-                n: {
-                    "objects": list(s.objects),
-                    "branches": list(s.branches),
-                    "components_per_branch": s.components_per_branch,
-                }
-                for n, s in self.specs.items()
-            },
+            "skills": {n: s.to_json() for n, s in self.specs.items()},
             "retrieval": self.retrieval,
         }
         tmp = directory / "library.json.tmp"
@@ -209,14 +213,8 @@ class SkillLibrary:
                 f"{path}: format_version {meta.get('format_version')!r}, expected {LIBRARY_FORMAT_VERSION}"
             )
         try:
-            specs = {
-                n: SkillSpec(
-                    n, tuple(s["objects"]), tuple(s["branches"]), int(s["components_per_branch"]),
-                    tuple(tuple(p) for p in s.get("object_symmetries", ())),
-                )
-                for n, s in meta["skills"].items()
-            }
-        except (KeyError, TypeError) as err:
+            specs = {n: SkillSpec.from_json(s) for n, s in meta["skills"].items()}
+        except (KeyError, TypeError, GtnInputError) as err:
             raise ModelFormatError(f"{path}: field 'skills' is malformed ({err!r})") from None
         models = {n: load_model(directory / f"{n}.safetensors") for n in specs}
         return cls(specs, models, meta.get("retrieval", {}))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 from gtn_torch.errors import GtnInputError
 
@@ -60,6 +61,26 @@ class SkillSpec:
     @property
     def n_frames(self) -> int:
         return 1 + len(self.objects) + len(self.goal_objects)
+
+    def to_json(self) -> dict:
+        """Every field as JSON values (tuples become lists)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_json(cls, data: dict) -> SkillSpec:
+        """Inverse of :meth:`to_json`; raises GtnInputError for unknown or missing fields."""
+
+        def as_tuple(v):
+            return tuple(as_tuple(x) for x in v) if isinstance(v, list) else v
+
+        fields = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - fields)
+        if unknown:
+            raise GtnInputError(f"skill spec: unknown fields {unknown}; known fields are {sorted(fields)}")
+        try:
+            return cls(**{k: as_tuple(v) for k, v in data.items()})
+        except TypeError as err:
+            raise GtnInputError(f"skill spec {data.get('name')!r}: {err}") from None
 
     def branch_index(self, branch: str) -> int:
         try:

@@ -251,7 +251,8 @@ class BinSorting(Application):
             ),
             "flip": SkillSpec("flip", ("box", "flip_station"), ("default",), 31, box),
             "drop_bin": SkillSpec("drop_bin", ("box", "target_bin"), ("default",), 19, box),
-            "sort": SkillSpec("sort", ("box", "sort_area"), ("default",), 16, box),
+            # The row slot comes from the task's goal: the box's goal pose is a frame of `sort`.
+            "sort": SkillSpec("sort", ("box", "sort_area"), ("default",), 16, box, goal_objects=("box",)),
         }
 
     @property

@@ -1,0 +1,24 @@
+"""Non-learning baselines of the paper's Table I, reporting ``EpisodeResult`` like the coordinator.
+
+* :class:`TmpPlanner` (TMP): per-task breadth-first search over (skill, branch) sequences with
+  simulated rollouts from saved simulator states; the plan found is then executed for real.
+* :class:`ManualPolicy` (MAN): hand-written YAML rules (position thresholds, Euler-angle bounds,
+  facts); first match wins. Rule files: ``configs/rules/<application>.yaml``.
+
+Both report ``network_queries = branch_queries = 0`` (they never ask), the plan, one ``StepRecord``
+per execution with its decision time, and method-specific numbers in ``EpisodeResult.info``.
+"""
+
+from gtn_torch.baselines.manual import ManualPolicy, RuleSet, agreement
+from gtn_torch.baselines.tmp import ExpertExecutor, SearchResult, TmpPlanner, state_changed, state_key
+
+__all__ = [
+    "ExpertExecutor",
+    "ManualPolicy",
+    "RuleSet",
+    "SearchResult",
+    "TmpPlanner",
+    "agreement",
+    "state_changed",
+    "state_key",
+]

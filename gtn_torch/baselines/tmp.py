@@ -1,0 +1,406 @@
+"""TMP baseline of the paper's Table I: search over (skill, branch) sequences in simulation, per task.
+
+Nothing about the coordination is learned. For every new task the planner searches breadth-first
+(the same order as iterative deepening, without re-running shallow prefixes) over sequences of
+``(skill, branch)`` pairs up to ``max_depth``, executing each candidate from a saved simulator state
+(``backend.save_state`` / ``restore_state``) with the given ``execute_skill``. A rollout is pruned when
+
+* it aborts (or ``execute_skill`` raises),
+* it leaves the state unchanged: every object moved < ``unchanged_pos_m`` (1 mm) and turned
+  < ``unchanged_rot_deg``, and the facts are equal (the robot's own pose does not count),
+* it reaches a state already visited (positions rounded to ``memo_pos_m``, orientations to
+  ``memo_rot_deg``, gripper open/closed and the facts form the key),
+* optionally (``prune_failed``, default on) the application declares the state a dead end
+  (``app.is_failed``; the one piece of task knowledge the planner uses besides the goal test).
+
+The first rollout that solves the goal ends the search: the plan is the shortest found (fewest skills).
+It is then executed "for real" from the restored initial state on the same backend, and that execution
+is what the returned :class:`EpisodeResult` reports. Search statistics go into ``EpisodeResult.info``.
+
+Also here, shared with :mod:`gtn_torch.baselines.manual`: :class:`ExpertExecutor` (the scripted skills
+as an ``execute_skill``) and the helpers that turn a baseline's decisions into ``StepRecord`` s.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gtn_torch.backends.application import Application, TaskFailedError
+from gtn_torch.backends.base import Backend, ExecutionOutcome, TaskInstance
+from gtn_torch.coordination.coordinator import EpisodeResult, StepRecord
+from gtn_torch.coordination.gtn import START
+from gtn_torch.errors import GtnInputError
+from gtn_torch.state import State
+
+ExecuteSkill = Callable[[str, str, State], ExecutionOutcome]
+
+# What a failing skill execution may raise (an unreachable reference, a degenerate state) without
+# stopping the search: ValueError covers GtnInputError.
+_EXECUTION_ERRORS = (ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlgError)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Shared helpers
+# ---------------------------------------------------------------------------------------------------
+
+
+class ExpertExecutor:
+    """``(skill, branch, state) -> ExecutionOutcome``: the application's scripted skill on ``backend``.
+
+    The scripted ``sort`` needs the goal (its slot), so the baselines call :meth:`bind_instance` with
+    each task before executing; any ``execute_skill`` may offer that hook.
+
+    Args:
+        app: the application (``expert_reference``).
+        backend: where the reference is executed.
+        rng: demonstrator variation (None: the nominal, deterministic execution).
+    """
+
+    def __init__(self, app: Application, backend: Backend, rng: np.random.Generator | None = None) -> None:
+        self.app, self.backend, self.rng = app, backend, rng
+        self.goal: State | None = None
+        self.calls = 0
+
+    def bind_instance(self, instance: TaskInstance) -> None:
+        self.goal = instance.goal
+
+    def __call__(self, skill: str, branch: str, state: State) -> ExecutionOutcome:
+        if self.goal is None:
+            raise GtnInputError("ExpertExecutor: call bind_instance(instance) before executing a skill")
+        self.calls += 1
+        return self.backend.execute(self.app.expert_reference(skill, branch, state, self.goal, self.rng))
+
+
+def bind_executor(execute_skill: ExecuteSkill, instance: TaskInstance) -> None:
+    """Tell ``execute_skill`` the task at hand when it wants to know (``bind_instance`` hook)."""
+    hook = getattr(execute_skill, "bind_instance", None)
+    if callable(hook):
+        hook(instance)
+
+
+def safe_truth(app: Application, state: State, goal: State) -> tuple[str, str] | None | str:
+    """The expert's decision; ``"failed"`` where the expert declares the state unrecoverable."""
+    try:
+        return app.expert_decision(state, goal)
+    except TaskFailedError:
+        return "failed"
+
+
+def baseline_step(
+    step: int,
+    node: str,
+    skill: str,
+    branch: str,
+    truth: tuple[str, str] | None | str,
+    decision_time_s: float,
+    aborted: bool,
+    reason: str,
+) -> StepRecord:
+    """A ``StepRecord`` of a non-learning method: decided without the operator, confidence 1."""
+    known = isinstance(truth, tuple)
+    skill_ok = (skill == truth[0]) if known else None
+    branch_ok = (branch == truth[1]) if known and truth[0] == skill else None
+    return StepRecord(
+        step=step,
+        node=node,
+        skill=skill,
+        branch=branch,
+        edge_confidence=1.0,
+        branch_confidence=1.0,
+        edge_reason=reason,
+        branch_reason=reason,
+        edge_novelty=math.nan,
+        branch_novelty=math.nan,
+        edge_queried=False,
+        branch_queried=False,
+        skill_correct=skill_ok,
+        branch_correct=branch_ok,
+        decision_time_s=float(decision_time_s),
+        refit_time_s=0.0,
+        execution_aborted=bool(aborted),
+    )
+
+
+def count_wrong(res: EpisodeResult) -> None:
+    """Fill the confident-but-wrong counters of ``res`` from its steps (every decision is confident)."""
+    res.confident_wrong_skills = sum(1 for s in res.steps if s.skill_correct is False)
+    res.confident_wrong_branches = sum(1 for s in res.steps if s.branch_correct is False)
+
+
+def _rotation_angle_deg(q0: np.ndarray, q1: np.ndarray) -> float:
+    """Angle (deg) between two wxyz unit quaternions."""
+    d = abs(float(np.dot(q0, q1)))
+    return math.degrees(2.0 * math.acos(min(1.0, d)))
+
+
+def state_changed(before: State, after: State, pos_m: float = 1e-3, rot_deg: float = 1.0) -> bool:
+    """Whether any object moved >= ``pos_m`` or turned >= ``rot_deg``, or a fact changed.
+
+    The robot's pose and the gripper command do not count: a skill that only moves the arm is no step.
+    """
+    if before.facts != after.facts or set(before.objects) != set(after.objects):
+        return True
+    for name, p0 in before.objects.items():
+        a, b = p0.numpy(), after.objects[name].numpy()
+        if np.linalg.norm(a[:3] - b[:3]) >= pos_m or _rotation_angle_deg(a[3:], b[3:]) >= rot_deg:
+            return True
+    return False
+
+
+def state_key(state: State, pos_m: float, rot_deg: float) -> tuple:
+    """Hashable key of a state for memoising: rounded object poses, gripper open/closed, facts."""
+    objs = []
+    for name in sorted(state.objects):
+        p = state.objects[name].numpy()
+        rv = Rotation.from_quat(p[3:], scalar_first=True).as_rotvec(degrees=True)
+        objs.append((name, *np.round(p[:3] / pos_m).astype(int).tolist(), *np.round(rv / rot_deg).astype(int).tolist()))
+    facts = tuple(sorted((k, repr(v)) for k, v in state.facts.items()))
+    return (tuple(objs), state.gripper > 0.5, facts)
+
+
+# ---------------------------------------------------------------------------------------------------
+# The planner
+# ---------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class SearchResult:
+    """Outcome of one search.
+
+    Attributes:
+        plan: the (skill, branch) sequence that solved the goal in simulation, or None.
+        search_time_s: wall time of the search.
+        rollouts: skill executions in simulation (pruned ones included).
+        depth_reached: the deepest level whose nodes were generated.
+        budget_exhausted: the time budget (or ``max_rollouts``) ended the search.
+        pruned: counts by reason: ``aborted``, ``error``, ``unchanged``, ``visited``, ``failed``.
+        expanded: nodes whose successors were generated.
+    """
+
+    plan: list[tuple[str, str]] | None
+    search_time_s: float
+    rollouts: int
+    depth_reached: int
+    budget_exhausted: bool
+    pruned: dict[str, int]
+    expanded: int
+
+    def to_info(self) -> dict[str, Any]:
+        return {
+            "search_time_s": self.search_time_s,
+            "rollouts": self.rollouts,
+            "solved_in_simulation": self.plan is not None,
+            "plan_length": None if self.plan is None else len(self.plan),
+            "depth_reached": self.depth_reached,
+            "budget_exhausted": self.budget_exhausted,
+            "pruned": dict(self.pruned),
+            "expanded": self.expanded,
+        }
+
+
+@dataclasses.dataclass
+class _Node:
+    snapshot: Any
+    state: State
+    plan: tuple[tuple[str, str], ...]
+
+
+class TmpPlanner:
+    """Per-task search over (skill, branch) sequences with simulated rollouts; see the module docstring.
+
+    Args:
+        app: the application (skills, ``is_solved``, ``is_failed``, ``expert_decision`` for counting
+            wrong decisions only).
+        backend: a simulator backend with ``save_state`` / ``restore_state``; rollouts and the final
+            execution both run on it.
+        execute_skill: ``(skill, branch, state) -> ExecutionOutcome`` on ``backend`` (learned skills in
+            experiments; :class:`ExpertExecutor` in tests). A ``bind_instance(instance)`` method, if
+            present, is called at the start of every episode.
+        max_depth: longest sequence searched.
+        time_budget_s: wall-time budget of one search (the paper: 10 min).
+        max_rollouts: optional cap on rollouts per search (None: only the time budget).
+        candidates: the (skill, branch) pairs tried at every node (default: all, in skill order).
+        prune_failed: prune states for which ``app.is_failed`` holds.
+        max_replans: when the real execution of a plan does not solve the task, search again from the
+            state reached, this many times (0: report the failure).
+        unchanged_pos_m, unchanged_rot_deg: below these an object "did not move".
+        memo_pos_m, memo_rot_deg: rounding of the visited-state key.
+    """
+
+    def __init__(
+        self,
+        app: Application,
+        backend: Backend,
+        execute_skill: ExecuteSkill,
+        max_depth: int = 6,
+        time_budget_s: float = 600.0,
+        max_rollouts: int | None = None,
+        candidates: list[tuple[str, str]] | None = None,
+        prune_failed: bool = True,
+        max_replans: int = 0,
+        unchanged_pos_m: float = 1e-3,
+        unchanged_rot_deg: float = 1.0,
+        memo_pos_m: float = 0.005,
+        memo_rot_deg: float = 5.0,
+    ) -> None:
+        if not isinstance(max_depth, int) or max_depth < 1:
+            raise GtnInputError(f"TmpPlanner: max_depth must be an int >= 1, got {max_depth!r}")
+        if not (isinstance(time_budget_s, int | float) and time_budget_s > 0 and math.isfinite(time_budget_s)):
+            raise GtnInputError(f"TmpPlanner: time_budget_s must be a finite number > 0, got {time_budget_s!r}")
+        if max_rollouts is not None and max_rollouts < 1:
+            raise GtnInputError(f"TmpPlanner: max_rollouts must be >= 1 or None, got {max_rollouts!r}")
+        if max_replans < 0:
+            raise GtnInputError(f"TmpPlanner: max_replans must be >= 0, got {max_replans!r}")
+        for name, v in (("unchanged_pos_m", unchanged_pos_m), ("unchanged_rot_deg", unchanged_rot_deg),
+                        ("memo_pos_m", memo_pos_m), ("memo_rot_deg", memo_rot_deg)):
+            if not v > 0:
+                raise GtnInputError(f"TmpPlanner: {name} must be > 0, got {v!r}")
+        self.app = app
+        self.backend = backend
+        self.execute_skill = execute_skill
+        self.max_depth = max_depth
+        self.time_budget_s = float(time_budget_s)
+        self.max_rollouts = max_rollouts
+        pairs = app.skill_branches()
+        if candidates is None:
+            candidates = pairs
+        else:
+            candidates = [tuple(c) for c in candidates]
+            for i, c in enumerate(candidates):
+                if len(c) != 2 or c not in pairs:
+                    raise GtnInputError(f"TmpPlanner: candidates[{i}] = {c!r} is not a (skill, branch) of {pairs}")
+        self.candidates: list[tuple[str, str]] = list(candidates)
+        self.prune_failed = prune_failed
+        self.max_replans = max_replans
+        self.unchanged_pos_m, self.unchanged_rot_deg = unchanged_pos_m, unchanged_rot_deg
+        self.memo_pos_m, self.memo_rot_deg = memo_pos_m, memo_rot_deg
+
+    # -------------------------------------------------------------------------------------- search
+    def search(self, state: State, goal: State, time_budget_s: float | None = None) -> SearchResult:
+        """Breadth-first search from the backend's current physical state (observed as ``state``).
+
+        The backend is left in an arbitrary rollout state; callers restore what they need.
+
+        Args:
+            state: the observed state the backend is in now.
+            goal: the task's goal.
+            time_budget_s: overrides the planner's budget for this search.
+        """
+        budget = self.time_budget_s if time_budget_s is None else float(time_budget_s)
+        t0 = time.perf_counter()
+        pruned = {"aborted": 0, "error": 0, "unchanged": 0, "visited": 0, "failed": 0}
+        rollouts, expanded, depth_reached = 0, 0, 0
+        if self.app.is_solved(state, goal):
+            return SearchResult([], time.perf_counter() - t0, 0, 0, False, pruned, 0)
+        root = _Node(self.backend.save_state(), state, ())
+        visited = {state_key(state, self.memo_pos_m, self.memo_rot_deg)}
+        frontier: collections.deque[_Node] = collections.deque([root])
+
+        def out_of_budget() -> bool:
+            if time.perf_counter() - t0 >= budget:
+                return True
+            return self.max_rollouts is not None and rollouts >= self.max_rollouts
+
+        while frontier:
+            node = frontier.popleft()
+            if len(node.plan) >= self.max_depth:
+                continue
+            expanded += 1
+            depth_reached = max(depth_reached, len(node.plan) + 1)
+            for skill, branch in self.candidates:
+                if out_of_budget():
+                    return SearchResult(None, time.perf_counter() - t0, rollouts, depth_reached, True, pruned,
+                                        expanded)
+                self.backend.restore_state(node.snapshot)
+                rollouts += 1
+                try:
+                    outcome = self.execute_skill(skill, branch, node.state)
+                except _EXECUTION_ERRORS:
+                    pruned["error"] += 1
+                    continue
+                if outcome.aborted:
+                    pruned["aborted"] += 1
+                    continue
+                after = outcome.final_state
+                plan = (*node.plan, (skill, branch))
+                if self.app.is_solved(after, goal):
+                    return SearchResult(list(plan), time.perf_counter() - t0, rollouts, depth_reached, False,
+                                        pruned, expanded)
+                if not state_changed(node.state, after, self.unchanged_pos_m, self.unchanged_rot_deg):
+                    pruned["unchanged"] += 1
+                    continue
+                key = state_key(after, self.memo_pos_m, self.memo_rot_deg)
+                if key in visited:
+                    pruned["visited"] += 1
+                    continue
+                visited.add(key)
+                if self.prune_failed and self.app.is_failed(after, goal):
+                    pruned["failed"] += 1
+                    continue
+                if len(plan) < self.max_depth:  # leaves at max depth need no snapshot
+                    frontier.append(_Node(self.backend.save_state(), after, plan))
+        return SearchResult(None, time.perf_counter() - t0, rollouts, depth_reached, False, pruned, expanded)
+
+    # ------------------------------------------------------------------------------------- episode
+    def run_episode(self, instance: TaskInstance, episode: int = 0) -> EpisodeResult:
+        """Search a plan for ``instance``, execute it from the restored initial state, report.
+
+        ``EpisodeResult.reason``: ``solved``; ``no_plan`` (search exhausted or out of budget);
+        ``plan_failed`` (the real execution of the plan did not solve the task). The first step's
+        ``decision_time_s`` is the search time (the time from the observed state to the first
+        decision); a replan's search time is charged to the step that follows it. ``info`` holds
+        ``search_time_s`` (all searches), ``rollouts``, ``solved_in_simulation``, ``plan_length``,
+        ``searches`` (one ``SearchResult.to_info()`` per search), ``time_budget_s`` and ``max_depth``.
+        """
+        bind_executor(self.execute_skill, instance)
+        state = self.backend.reset(instance)
+        goal = instance.goal
+        res = EpisodeResult(episode=int(episode), success=False, reason="no_plan", frozen=True, steps=[])
+        searches: list[SearchResult] = []
+        node, step = START, 0
+        for _attempt in range(self.max_replans + 1):
+            if self.app.is_solved(state, goal):
+                break
+            start_snapshot = self.backend.save_state()
+            found = self.search(state, goal)
+            searches.append(found)
+            self.backend.restore_state(start_snapshot)
+            if found.plan is None:
+                res.reason = "no_plan"
+                break
+            pending_time = found.search_time_s
+            for skill, branch in found.plan:
+                truth = safe_truth(self.app, state, goal)
+                outcome = self.execute_skill(skill, branch, state)
+                res.plan.append((skill, branch))
+                # later steps of a plan are a look-up: their decision time is 0
+                res.steps.append(
+                    baseline_step(step, node, skill, branch, truth, pending_time, outcome.aborted, "planned")
+                )
+                pending_time = 0.0
+                state, node, step = outcome.final_state, skill, step + 1
+                if outcome.aborted:
+                    break
+            res.reason = "plan_failed"
+        if self.app.is_solved(state, goal):
+            res.success, res.reason = True, "solved"
+        count_wrong(res)
+        res.info = {
+            "method": "tmp",
+            "search_time_s": sum(s.search_time_s for s in searches),
+            "rollouts": sum(s.rollouts for s in searches),
+            "solved_in_simulation": bool(searches) and searches[-1].plan is not None,
+            "plan_length": None if not searches or searches[-1].plan is None else len(searches[-1].plan),
+            "searches": [s.to_info() for s in searches],
+            "time_budget_s": self.time_budget_s,
+            "max_depth": self.max_depth,
+        }
+        return res
