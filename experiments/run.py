@@ -28,7 +28,7 @@ from gtn_torch.backends.mujoco.apps import make_application
 from gtn_torch.coordination.coordinator import CoordinatorConfig
 from gtn_torch.loops.figures import branch_selector_regions, plot_inputs_per_block
 from gtn_torch.loops.online import LoopConfig, OnlineLearningLoop
-from gtn_torch.pipeline import build_coordinator, make_skill_executor, prepare_demonstrations, start_states_by_skill
+from gtn_torch.pipeline import SkillExecutor, build_coordinator, prepare_demonstrations, start_states_by_skill
 from gtn_torch.skills.library import SkillLibrary
 
 log = logging.getLogger("gtn_torch.run")
@@ -56,7 +56,7 @@ def run(cfg: DictConfig) -> dict:
     log.info("learned %d skill models from %d demos in %.2f s", len(app.skills), len(demos), skill_fit_s)
 
     backend = app.make_backend()
-    execute = make_skill_executor(backend, library, app, cfg.skills.executor)
+    execute = SkillExecutor(backend, app, library, cfg.skills.executor)
     branch_feature = instantiate(cfg.features.branch)(skills=app.skills, facts=facts)
     edge_feature = instantiate(cfg.features.edge)(skills=app.skills, facts=facts)
     selector_factory = instantiate(cfg.selector.branch)(library=library)
@@ -90,6 +90,7 @@ def run(cfg: DictConfig) -> dict:
             "operator": str(cfg.operator._target_).rsplit(".", 1)[-1],
             "executor": cfg.skills.executor,
         },
+        skill_executor=execute,
         extra_figures=lambda c: {"selectors/branch_regions": branch_selector_regions(c, starts)},
     )
     result = loop.run()
@@ -133,7 +134,8 @@ def print_summary(summary: dict) -> None:
         f"human inputs {summary['human_inputs']} (last 5: {summary['human_inputs_last5']}), "
         f"test task success {summary['test_task_success']:.0%} (needs a human: {summary['test_needs_human']}), "
         f"decision {summary['decision_ms']:.1f} ms (p95 {summary['decision_ms_p95']:.1f}), "
-        f"refit {summary['refit_ms']:.1f} ms, skills learned in {summary['skill_fit_s']:.2f} s"
+        f"refit {summary['refit_ms']:.1f} ms, skills learned in {summary['skill_fit_s']:.2f} s, "
+        f"test skill success {summary['test_skill_success']:.0%}, solution {summary['solution_ms']:.1f} ms"
     )
     console.print(f"why the robot asked: {summary['query_reasons']}")
     console.print(f"TensorBoard: tensorboard --logdir {summary['logdir']}")

@@ -60,32 +60,63 @@ def start_states_by_skill(demos: Sequence[Demonstration]) -> dict[str, list[tupl
     return out
 
 
-def make_skill_executor(
-    backend: Backend, library: SkillLibrary | None = None, app: Application | None = None, kind: str = "learned"
-) -> ExecuteSkill:
-    """``(skill, branch, state, goal) -> ExecutionOutcome`` on ``backend``.
+class SkillExecutor:
+    """``(skill, branch, state, goal) -> ExecutionOutcome`` on ``backend``, with per-execution records.
 
     ``kind="learned"`` retrieves the reference from the learned skill models (the paper's system);
     ``kind="expert"`` uses the application's scripted skills (an oracle ablation that isolates the
-    coordination from skill learning).
+    coordination from skill learning). Every execution is recorded with its phase (set by the loop
+    through :meth:`begin_phase`), the reference's computation time and whether the skill reached its
+    effect (the application's physical test), for the skill-success and solution-time metrics.
     """
-    if kind == "learned":
-        if library is None:
-            raise GtnInputError("make_skill_executor: kind='learned' needs a SkillLibrary")
 
-        def execute(skill: str, branch: str, state: State, goal: State) -> ExecutionOutcome:
-            return backend.execute(library.reference(skill, branch, state, goal))
+    def __init__(self, backend: Backend, app: Application, library: SkillLibrary | None = None, kind: str = "learned"):
+        if kind not in ("learned", "expert"):
+            raise GtnInputError(f"SkillExecutor: kind must be 'learned' or 'expert', got {kind!r}")
+        if kind == "learned" and library is None:
+            raise GtnInputError("SkillExecutor: kind='learned' needs a SkillLibrary")
+        self.backend, self.app, self.library, self.kind = backend, app, library, kind
+        self.phase = "train"
+        self.records: list[dict[str, Any]] = []
 
-    elif kind == "expert":
-        if app is None:
-            raise GtnInputError("make_skill_executor: kind='expert' needs the Application")
+    def begin_phase(self, phase: str) -> None:
+        self.phase = phase
 
-        def execute(skill: str, branch: str, state: State, goal: State) -> ExecutionOutcome:
-            return backend.execute(app.expert_reference(skill, branch, state, goal))
+    def reference(self, skill: str, branch: str, state: State, goal: State):
+        if self.kind == "learned":
+            return self.library.reference(skill, branch, state, goal)
+        return self.app.expert_reference(skill, branch, state, goal)
 
-    else:
-        raise GtnInputError(f"make_skill_executor: kind must be 'learned' or 'expert', got {kind!r}")
-    return execute
+    def __call__(self, skill: str, branch: str, state: State, goal: State) -> ExecutionOutcome:
+        t0 = time.perf_counter()
+        reference = self.reference(skill, branch, state, goal)
+        retrieval_s = time.perf_counter() - t0
+        outcome = self.backend.execute(reference)
+        effect = bool(self.app.skill_effect_reached(skill, branch, state, outcome.final_state))
+        self.records.append(
+            {
+                "phase": self.phase,
+                "skill": skill,
+                "branch": branch,
+                "effect": effect,
+                "retrieval_s": retrieval_s,
+                "aborted": outcome.aborted,
+                "tracking_rmse_m": outcome.tracking_rmse_m,
+            }
+        )
+        return outcome
+
+    def summary(self, phase: str | None = None) -> dict[str, float]:
+        """Skill success rate and median reference time (of one phase, or all)."""
+        recs = [r for r in self.records if phase is None or r["phase"] == phase]
+        if not recs:
+            return {"skill_success": float("nan"), "retrieval_ms": float("nan"), "skill_executions": 0}
+        times = sorted(r["retrieval_s"] for r in recs)
+        return {
+            "skill_success": sum(r["effect"] for r in recs) / len(recs),
+            "retrieval_ms": 1e3 * times[len(times) // 2],
+            "skill_executions": len(recs),
+        }
 
 
 def safe_ground_truth(app: Application) -> Callable[[State, State], tuple[str, str] | None]:

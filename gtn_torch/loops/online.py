@@ -64,6 +64,9 @@ class OnlineLearningLoop:
         config: :class:`LoopConfig`.
         hparams: flat dict logged with the final metrics (hparams plugin).
         extra_figures: ``coordinator -> {tag: figure}`` called at the end (e.g. decision regions).
+        skill_executor: optional object with ``begin_phase(name)`` and ``summary(phase) -> dict`` (e.g.
+            :class:`gtn_torch.pipeline.SkillExecutor`): its skill success and reference times join the
+            summary.
     """
 
     def __init__(
@@ -76,7 +79,9 @@ class OnlineLearningLoop:
         hparams: dict[str, Any] | None = None,
         extra_figures: Callable[[Coordinator], dict[str, plt.Figure]] | None = None,
         run_name: str = "online",
+        skill_executor: Any = None,
     ) -> None:
+        self.skill_executor = skill_executor
         self.coordinator = coordinator
         self.sample_instance = sample_instance
         self.backend = backend
@@ -96,6 +101,10 @@ class OnlineLearningLoop:
         self.coordinator.gtn.draw(ax)
         self.writer.add_figure("network/figure", fig, global_step=step, close=True)
         self.writer.add_text("network/dot", "```\n" + self.coordinator.gtn.to_dot() + "\n```", global_step=step)
+
+    def _phase(self, name: str) -> None:
+        if self.skill_executor is not None:
+            self.skill_executor.begin_phase(name)
 
     def _episode(self, instance: TaskInstance, index: int) -> EpisodeResult:
         observed = self.backend.reset(instance)
@@ -118,6 +127,7 @@ class OnlineLearningLoop:
         with Progress(*columns, disable=not cfg.progress, transient=False) as progress:
             bar = progress.add_task("learning", total=cfg.n_train, completed=first, info="")
             self.coordinator.config.frozen = False
+            self._phase("train")
             for index in range(first, cfg.n_train):
                 result = self._episode(self.sample_instance(cfg.train_seed + index), index)
                 train.append(result)
@@ -132,6 +142,7 @@ class OnlineLearningLoop:
                 )
             self._draw_network(cfg.n_train)
             self.coordinator.config.frozen = True
+            self._phase("test")
             bar = progress.add_task("frozen test", total=cfg.n_test, info="")
             for index in range(cfg.n_test):
                 result = self._episode(self.sample_instance(cfg.test_seed + index), index)
@@ -140,6 +151,10 @@ class OnlineLearningLoop:
                 progress.update(bar, advance=1, info=f"ok={result.success}")
             self.coordinator.config.frozen = False
         summary = self._summary(train, test, time.perf_counter() - t0)
+        if self.skill_executor is not None:
+            for phase in ("train", "test"):
+                summary |= {f"{phase}_{k}": v for k, v in self.skill_executor.summary(phase).items()}
+            summary["solution_ms"] = summary["decision_ms"] + self.skill_executor.summary()["retrieval_ms"]
         self.fabric.log_dict({"test/task_success": summary["test_task_success"]}, step=cfg.n_train)
         if self.extra_figures is not None:
             for tag, fig in self.extra_figures(self.coordinator).items():
