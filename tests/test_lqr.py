@@ -176,3 +176,131 @@ def test_gradcheck_track_gaussians():
         return track_gaussians(mu, Sigma, x0, 0.1, 0.1, vel_weight=0.2).x
 
     assert torch.autograd.gradcheck(f, (mu, L, x0), eps=1e-6, atol=1e-7)
+
+
+# ---------------------------------------------------------------------------- fast no-grad backends
+from gtn_torch.control.lqr import NUMPY_MAX_BATCH, track_precisions  # noqa: E402
+
+
+def _gaussian_problem(gen, batch, T, d, scale=1.0):
+    mu = scale * torch.randn(*batch, T, d, generator=gen, dtype=f64).cumsum(-2) / T**0.5
+    Sigma = scale**2 * _spd(gen, *batch, T, d, d, eps=0.05)
+    x0 = torch.randn(*batch, 2 * d, generator=gen, dtype=f64)
+    return mu, Sigma, x0
+
+
+def _assert_same_solution(a, b, tol):
+    for name in ("x", "u", "K", "k"):
+        va, vb = getattr(a, name), getattr(b, name)
+        assert va.shape == vb.shape, name
+        scale = max(1.0, float(vb.abs().max()))
+        assert float((va - vb).abs().max()) <= tol * scale, name
+
+
+@pytest.mark.parametrize("vel_weight", [0.0, 0.3])
+def test_backends_agree_and_match_least_squares(vel_weight):
+    gen = torch.Generator().manual_seed(21)
+    d, T, dt, r = 3, 9, 0.05, 1e-2
+    mu, Sigma, x0 = _gaussian_problem(gen, (2, 3), T, d)
+    ref = track_gaussians(mu, Sigma, x0, dt, r, vel_weight, backend="autograd")
+    for backend in ("torch", "numpy", "auto"):
+        sol = track_gaussians(mu, Sigma, x0, dt, r, vel_weight, backend=backend)
+        _assert_same_solution(sol, ref, 1e-9)
+    A, B = double_integrator(d, dt)
+    sol = track_gaussians(mu, Sigma, x0, dt, r, vel_weight, backend="torch")
+    for i in range(2):
+        for j in range(3):
+            Q = torch.zeros(T, 2 * d, 2 * d, dtype=f64)
+            Q[:, :d, :d] = torch.linalg.inv(Sigma[i, j])
+            Q[:, d:, d:] = vel_weight * torch.eye(d, dtype=f64)
+            muf = torch.cat([mu[i, j], torch.zeros_like(mu[i, j])], -1)
+            x_ref, u_ref = least_squares(A, B, Q, muf, r * torch.eye(d, dtype=f64), x0[i, j])
+            np.testing.assert_allclose(sol.x[i, j].numpy(), x_ref, atol=1e-9)
+            np.testing.assert_allclose(sol.u[i, j].numpy(), u_ref, atol=1e-9 * max(1.0, np.abs(u_ref).max()))
+
+
+def test_backends_agree_on_benchmark_sized_problem():
+    """T = 200, d = 6, tight covariances and a tiny control cost (as in retrieval): the regime where an
+    unsymmetrised Schur update drifts exponentially."""
+    gen = torch.Generator().manual_seed(4)
+    d, T, dt, r = 6, 200, 0.01, 1e-4
+    mu, Sigma, x0 = _gaussian_problem(gen, (3,), T, d, scale=0.01)
+    ref = track_gaussians(mu, Sigma, x0, dt, r, backend="autograd")
+    for backend in ("torch", "numpy"):
+        _assert_same_solution(track_gaussians(mu, Sigma, x0, dt, r, backend=backend), ref, 1e-9)
+    # and the generic homogeneous Riccati agrees on the trajectory (this problem is ill-conditioned,
+    # cond ~ 1e8, so two different recursions agree to ~1e-8, not to 1e-12)
+    A, B = double_integrator(d, dt)
+    Q = torch.zeros(3, T, 2 * d, 2 * d, dtype=f64)
+    Q[..., :d, :d] = torch.linalg.inv(Sigma)
+    gen_sol = lqr_track(A, B, Q, torch.cat([mu, torch.zeros_like(mu)], -1), r * torch.eye(d, dtype=f64), x0)
+    torch.testing.assert_close(ref.x, gen_sol.x, atol=1e-7, rtol=0)
+
+
+def test_piecewise_constant_covariances_deduplicated():
+    """Component sequences repeat covariances; the no-grad paths invert each run once."""
+    gen = torch.Generator().manual_seed(8)
+    d, T, K = 3, 30, 4
+    mu_k = torch.randn(K, d, generator=gen, dtype=f64)
+    S_k = _spd(gen, K, d, d, eps=0.05)
+    comp = torch.sort(torch.randint(0, K, (T,), generator=gen)).values
+    x0 = torch.zeros(d, dtype=f64)
+    ref = track_gaussians(mu_k[comp], S_k[comp], x0, 0.02, 1e-3, backend="autograd")
+    for backend in ("torch", "numpy"):
+        _assert_same_solution(track_gaussians(mu_k[comp], S_k[comp], x0, 0.02, 1e-3, backend=backend), ref, 1e-9)
+    # precisions given directly (invert K matrices, index by component) give the same solution
+    W_k = torch.linalg.inv(S_k)
+    _assert_same_solution(track_precisions(mu_k[comp], W_k[comp], x0, 0.02, 1e-3), ref, 1e-9)
+
+
+def test_auto_dispatch_and_gradients():
+    gen = torch.Generator().manual_seed(2)
+    d, T = 2, 6
+    mu, Sigma, x0 = _gaussian_problem(gen, (NUMPY_MAX_BATCH + 1,), T, d)
+    small = (mu[:1], Sigma[:1], x0[:1])
+    with torch.no_grad():
+        assert torch.equal(
+            track_gaussians(*small, 0.1, 0.1).x, track_gaussians(*small, 0.1, 0.1, backend="numpy").x
+        )
+        assert torch.equal(
+            track_gaussians(mu, Sigma, x0, 0.1, 0.1).x, track_gaussians(mu, Sigma, x0, 0.1, 0.1, backend="torch").x
+        )
+    # an input that requires grad selects the autograd path; its gradient equals finite differences
+    mu_g = mu[:1].clone().requires_grad_()
+    sol = track_gaussians(mu_g, Sigma[:1], x0[:1], 0.1, 0.1)
+    assert sol.x.requires_grad
+    (g,) = torch.autograd.grad(sol.x[..., -1, :d].sum(), mu_g)
+    eps = 1e-6
+    fd = torch.zeros_like(mu_g)
+    for idx in np.ndindex(*mu_g.shape):
+        mp, mm = mu[:1].clone(), mu[:1].clone()
+        mp[idx] += eps
+        mm[idx] -= eps
+        fp = track_gaussians(mp, Sigma[:1], x0[:1], 0.1, 0.1, backend="numpy").x[..., -1, :d].sum()
+        fm = track_gaussians(mm, Sigma[:1], x0[:1], 0.1, 0.1, backend="numpy").x[..., -1, :d].sum()
+        fd[idx] = (fp - fm) / (2 * eps)
+    torch.testing.assert_close(g, fd, atol=1e-6, rtol=1e-6)
+    with pytest.raises(GtnInputError, match="not differentiable"):
+        track_gaussians(mu_g, Sigma[:1], x0[:1], 0.1, 0.1, backend="torch")
+    with pytest.raises(GtnInputError, match="backend: expected one of"):
+        track_gaussians(*small, 0.1, 0.1, backend="cuda")
+
+
+def test_fast_paths_reject_bad_input():
+    gen = torch.Generator().manual_seed(3)
+    mu, Sigma, x0 = _gaussian_problem(gen, (6,), 5, 2)
+    bad = Sigma.clone()
+    bad[4, 2] = -bad[4, 2]
+    for backend in ("torch", "numpy"):
+        with pytest.raises(GtnInputError, match="Sigma_pos: not symmetric positive definite"):
+            track_gaussians(mu, bad, x0, 0.1, 0.1, backend=backend)
+    nan_mu = mu.clone()
+    nan_mu[3, 1, 0] = float("nan")
+    with pytest.raises(GtnInputError, match="mu_pos: contains NaN"):
+        track_gaussians(nan_mu, Sigma, x0, 0.1, 0.1)
+    huge = mu.clone()
+    huge[0, 0, 0], huge[0, 1, 0] = 1e308, 1e308  # the sum overflows but every entry is finite
+    track_gaussians(huge[:1, :, :], Sigma[:1], x0[:1], 0.1, 0.1)  # runs (result is not checked)
+    W = torch.linalg.inv(Sigma)
+    with pytest.raises(GtnInputError, match="W_pos: not positive semi-definite"):
+        track_precisions(mu, -W, x0, 0.1, 0.1)

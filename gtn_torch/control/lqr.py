@@ -13,6 +13,11 @@ Cholesky solve for ``Huu`` (no inverses), and a forward roll-out ``u_t = -K~_t x
 
 Everything is plain differentiable torch (float64); gradients w.r.t. ``mu``, ``Q``, ``R``, ``x0``,
 ``A``, ``B`` come from autograd.
+
+``track_gaussians`` / ``track_precisions`` (double integrator, ``R = r I``) dispatch between three
+implementations of the same recursion (``backend="auto"``): the differentiable torch one whenever an
+input requires grad, a no-grad numpy/LAPACK loop for at most ``NUMPY_MAX_BATCH`` problems (per-op cost
+~1 us instead of torch's ~5-8 us), and a no-grad in-place batched torch one otherwise.
 """
 
 from __future__ import annotations
@@ -20,11 +25,21 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import torch
+from scipy.linalg import lapack
 
 from gtn_torch.errors import GtnInputError
 
-__all__ = ["LqrSolution", "double_integrator", "lqr_track", "track_gaussians"]
+__all__ = [
+    "BACKENDS",
+    "NUMPY_MAX_BATCH",
+    "LqrSolution",
+    "double_integrator",
+    "lqr_track",
+    "track_gaussians",
+    "track_precisions",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +67,9 @@ def _as_f64(name: str, x, ndim_min: int, desc: str) -> torch.Tensor:
             raise GtnInputError(f"{name}: expected a tensor of shape {desc}, got {type(x).__name__}") from None
     if x.dim() < ndim_min:
         raise GtnInputError(f"{name}: expected shape {desc}, got {tuple(x.shape)}")
-    if not torch.isfinite(x).all():
+    # One reduction instead of isfinite's several passes (large batches); NaN/inf propagate into the sum,
+    # and a sum that merely overflows is re-checked elementwise.
+    if x.numel() and not bool(torch.isfinite(x.sum())) and not bool(torch.isfinite(x).all()):
         raise GtnInputError(f"{name}: contains NaN or inf")
     return x.to(torch.float64)
 
@@ -207,6 +224,51 @@ def double_integrator(dim: int, dt: float) -> tuple[torch.Tensor, torch.Tensor]:
     return A, B
 
 
+BACKENDS = ("auto", "autograd", "torch", "numpy")
+# "auto" picks numpy up to this batch size (no-grad only): its per-op cost is ~1 us against torch's ~5-8 us,
+# and it loops over problems, so it loses once the batch amortises torch's dispatch (measured crossover).
+NUMPY_MAX_BATCH = 4
+
+
+def _choose_backend(backend: str, nb: int, tensors) -> str:
+    if backend not in BACKENDS:
+        raise GtnInputError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+    if backend == "auto":
+        if needs_grad:
+            return "autograd"
+        return "numpy" if nb <= NUMPY_MAX_BATCH else "torch"
+    if needs_grad and backend != "autograd":
+        raise GtnInputError(
+            f"backend: {backend!r} is not differentiable but an input requires grad; use 'autograd' or 'auto'"
+        )
+    return backend
+
+
+def _validate_track_args(mu_pos, M, x0, r, vel_weight, m_name: str):
+    mu_pos = _as_f64("mu_pos", mu_pos, 2, "(..., T, d)")
+    T, d = mu_pos.shape[-2:]
+    M = _as_f64(m_name, M, 3, f"(..., {T}, {d}, {d})")
+    _expect(m_name, M, (T, d, d), f"(..., {T}, {d}, {d})")
+    x0 = _as_f64("x0", x0, 1, f"(..., {d}) or (..., {2 * d})")
+    if x0.shape[-1] == d:
+        x0 = torch.cat([x0, torch.zeros_like(x0)], dim=-1)
+    elif x0.shape[-1] != 2 * d:
+        raise GtnInputError(f"x0: expected shape (..., {d}) or (..., {2 * d}), got {tuple(x0.shape)}")
+    if not (isinstance(r, (int, float)) and r > 0):
+        raise GtnInputError(f"r: expected a float > 0, got {r!r}")
+    if not (isinstance(vel_weight, (int, float)) and vel_weight >= 0):
+        raise GtnInputError(f"vel_weight: expected a float >= 0, got {vel_weight!r}")
+    try:
+        batch = torch.broadcast_shapes(mu_pos.shape[:-2], M.shape[:-3], x0.shape[:-1])
+    except RuntimeError:
+        raise GtnInputError(
+            f"track_gaussians: batch shapes of mu_pos {tuple(mu_pos.shape[:-2])}, {m_name} "
+            f"{tuple(M.shape[:-3])} and x0 {tuple(x0.shape[:-1])} do not broadcast"
+        ) from None
+    return mu_pos, M, x0, batch
+
+
 def track_gaussians(
     mu_pos: torch.Tensor,
     Sigma_pos: torch.Tensor,
@@ -214,6 +276,7 @@ def track_gaussians(
     dt: float,
     r: float,
     vel_weight: float = 0.0,
+    backend: str = "auto",
 ) -> LqrSolution:
     """Track a Gaussian sequence with a double integrator (the skill-reproduction reference).
 
@@ -229,41 +292,93 @@ def track_gaussians(
         dt: time step in seconds.
         r: control weight (> 0).
         vel_weight: optional small weight on velocity (>= 0).
+        backend: ``"auto"`` (default): ``"autograd"`` when grad is enabled and an input requires grad,
+            else ``"numpy"`` for at most ``NUMPY_MAX_BATCH`` problems, else ``"torch"``.
+            ``"autograd"``: differentiable torch recursion; ``"torch"``: no-grad in-place batched
+            recursion (fastest for large batches); ``"numpy"``: no-grad per-problem numpy/LAPACK loop
+            (fastest for a few problems). All three agree to rounding (tested to 1e-9).
 
     Returns:
         :class:`LqrSolution`; ``x[..., :d]`` is the position reference, ``x[..., d:]`` velocity.
     """
-    mu_pos = _as_f64("mu_pos", mu_pos, 2, "(..., T, d)")
-    T, d = mu_pos.shape[-2:]
-    Sigma_pos = _as_f64("Sigma_pos", Sigma_pos, 3, f"(..., {T}, {d}, {d})")
-    _expect("Sigma_pos", Sigma_pos, (T, d, d), f"(..., {T}, {d}, {d})")
-    x0 = _as_f64("x0", x0, 1, f"(..., {d}) or (..., {2 * d})")
-    if x0.shape[-1] == d:
-        x0 = torch.cat([x0, torch.zeros_like(x0)], dim=-1)
-    elif x0.shape[-1] != 2 * d:
-        raise GtnInputError(f"x0: expected shape (..., {d}) or (..., {2 * d}), got {tuple(x0.shape)}")
-    if not (isinstance(r, (int, float)) and r > 0):
-        raise GtnInputError(f"r: expected a float > 0, got {r!r}")
-    if not (isinstance(vel_weight, (int, float)) and vel_weight >= 0):
-        raise GtnInputError(f"vel_weight: expected a float >= 0, got {vel_weight!r}")
-    L, info = torch.linalg.cholesky_ex(Sigma_pos)
+    mu_pos, Sigma_pos, x0, batch = _validate_track_args(mu_pos, Sigma_pos, x0, r, vel_weight, "Sigma_pos")
+    path = _choose_backend(backend, math.prod(batch), (mu_pos, Sigma_pos, x0))
+    if path == "autograd":
+        L, info = torch.linalg.cholesky_ex(Sigma_pos)
+        if bool((info != 0).any()):
+            raise GtnInputError("Sigma_pos: not symmetric positive definite")
+        eye = torch.eye(Sigma_pos.shape[-1], dtype=torch.float64)
+        W = torch.cholesky_solve(eye.expand_as(Sigma_pos), L)
+    else:
+        with torch.no_grad():
+            W = _spd_inverse_dedup(Sigma_pos)
+    W = 0.5 * (W + W.transpose(-1, -2))
+    return _track(path, mu_pos, W, x0, batch, float(dt), float(r), float(vel_weight))
+
+
+def track_precisions(
+    mu_pos: torch.Tensor,
+    W_pos: torch.Tensor,
+    x0: torch.Tensor,
+    dt: float,
+    r: float,
+    vel_weight: float = 0.0,
+    backend: str = "auto",
+) -> LqrSolution:
+    """:func:`track_gaussians` given the precisions ``W_pos = Sigma_pos^-1`` instead of covariances.
+
+    Saves the ``(..., T)`` matrix inversions when the caller has the precisions (e.g. one per model
+    component: invert ``K`` matrices and index them by the component sequence).
+
+    Args:
+        mu_pos: ``(..., T, d)`` targets; W_pos: ``(..., T, d, d)`` symmetric PSD position weights;
+        x0: ``(..., d)`` or ``(..., 2 d)``; dt, r, vel_weight, backend: as in :func:`track_gaussians`.
+
+    Returns:
+        :class:`LqrSolution`.
+    """
+    mu_pos, W_pos, x0, batch = _validate_track_args(mu_pos, W_pos, x0, r, vel_weight, "W_pos")
+    if bool((W_pos.diagonal(dim1=-2, dim2=-1) < 0).any()):
+        raise GtnInputError("W_pos: not positive semi-definite (negative diagonal entries)")
+    path = _choose_backend(backend, math.prod(batch), (mu_pos, W_pos, x0))
+    W = 0.5 * (W_pos + W_pos.transpose(-1, -2))
+    return _track(path, mu_pos, W, x0, batch, float(dt), float(r), float(vel_weight))
+
+
+def _spd_inverse_dedup(Sigma: torch.Tensor) -> torch.Tensor:
+    """Inverse of SPD ``(..., T, d, d)`` (no grad), inverting each run of equal consecutive matrices once.
+
+    Sequences from a skill model repeat one covariance per component for many steps, so this
+    inverts ~K instead of T matrices; the comparison costs far less than a batched LAPACK call.
+    """
+    shape = Sigma.shape
+    d = shape[-1]
+    flat = Sigma.reshape(-1, d, d)
+    new = torch.ones(flat.shape[0], dtype=torch.bool)
+    if flat.shape[0] > 1:
+        new[1:] = (flat[1:] != flat[:-1]).flatten(1).any(1)
+    uniq = flat[new]
+    L, info = torch.linalg.cholesky_ex(uniq)
     if bool((info != 0).any()):
         raise GtnInputError("Sigma_pos: not symmetric positive definite")
-    eye = torch.eye(d, dtype=torch.float64)
-    W = torch.cholesky_solve(eye.expand_as(Sigma_pos), L)
-    W = 0.5 * (W + W.transpose(-1, -2))
-    try:
-        batch = torch.broadcast_shapes(mu_pos.shape[:-2], Sigma_pos.shape[:-3], x0.shape[:-1])
-    except RuntimeError:
-        raise GtnInputError(
-            f"track_gaussians: batch shapes of mu_pos {tuple(mu_pos.shape[:-2])}, Sigma_pos "
-            f"{tuple(Sigma_pos.shape[:-3])} and x0 {tuple(x0.shape[:-1])} do not broadcast"
-        ) from None
+    if uniq.shape[0] == flat.shape[0]:
+        return torch.cholesky_solve(torch.eye(d, dtype=torch.float64).expand_as(uniq), L).reshape(shape)
+    Wu = torch.cholesky_solve(torch.eye(d, dtype=torch.float64).expand_as(uniq), L)
+    return Wu[torch.cumsum(new, 0) - 1].reshape(shape)
+
+
+def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight) -> LqrSolution:
+    T, d = mu_pos.shape[-2:]
     nb = math.prod(batch)
     Wf = W.expand(*batch, T, d, d).reshape(nb, T, d, d)
     muf = mu_pos.expand(*batch, T, d).reshape(nb, T, d)
     x0f = x0.expand(*batch, 2 * d).reshape(nb, 2 * d)
-    X, U, K, k = _riccati_double_integrator(Wf, muf, x0f, float(dt), float(r), float(vel_weight))
+    if path == "autograd":
+        X, U, K, k = _riccati_double_integrator(Wf, muf, x0f, dt, r, vel_weight)
+    elif path == "torch":
+        X, U, K, k = _riccati_di_inplace(Wf, muf, x0f, dt, r, vel_weight)
+    else:
+        X, U, K, k = _riccati_di_numpy(Wf, muf, x0f, dt, r, vel_weight)
     return LqrSolution(
         x=X.reshape(*batch, T, 2 * d),
         u=U.reshape(*batch, T - 1, d),
@@ -328,3 +443,153 @@ def _riccati_double_integrator(W, mu, x0, dt, r, vel_weight):
         xs.append(x)
         us.append(u)
     return torch.stack(xs, dim=1), torch.stack(us, dim=1), Kx, kff
+
+
+# Batch chunk of the in-place path: per step it touches ~4 buffers of (chunk, 2d, 2d+1) doubles, which
+# should stay in the core's L2 cache; 1024 problems in one chunk ran ~1.5x slower than 4 chunks of 256.
+TORCH_CHUNK = 256
+
+
+@torch.no_grad()
+def _riccati_di_inplace(W, mu, x0, dt, r, vel_weight, chunk: int | None = None):
+    """No-grad batched form of :func:`_riccati_double_integrator`: preallocated buffers, in-place ops.
+
+    Scaled inputs ``B' = B / dt = [dt/2 I; I]`` make ``G' = B'^T [P | s]`` one add; ``Huu' = Huu / dt^2``
+    is inverted by one batched LU (``inv_ex``; the cheapest batched LAPACK call here) and symmetrised —
+    without that the rounding asymmetry of ``Gx^T Huu^-1 G`` grows ~2x per step and ruins ``P`` within
+    ~40 steps. The Schur complement is taken before the ``A`` transform:
+    ``[P | s]_t = Q~_t + A^T ([P | s] - Gx^T Huu^-1 G) A~``, so ``A`` is applied once, as two block adds.
+    Gains are written straight into one ``(T-1, N, d, 2d+1)`` buffer (no per-step lists and stacking);
+    the batch is processed in chunks of ``chunk`` (default ``TORCH_CHUNK``) problems to stay in cache.
+
+    Args / returns: as :func:`_riccati_double_integrator` (returned K, k are views of one buffer).
+    """
+    N, T, d, _ = W.shape
+    n = 2 * d
+    f64 = torch.float64
+    chunk = TORCH_CHUNK if chunk is None else int(chunk)
+    Kb = torch.empty(T - 1, N, d, n + 1, dtype=f64)
+    X = torch.empty(T, N, n, dtype=f64)
+    U = torch.empty(T - 1, N, d, dtype=f64)
+    for i0 in range(0, N, chunk):
+        i1 = min(N, i0 + chunk)
+        _inplace_chunk(W[i0:i1], mu[i0:i1], x0[i0:i1], dt, r, vel_weight, Kb[:, i0:i1], X[:, i0:i1], U[:, i0:i1])
+    return X.transpose(0, 1), U.transpose(0, 1), Kb[..., :n].transpose(0, 1), Kb[..., n].transpose(0, 1)
+
+
+def _inplace_chunk(W, mu, x0, dt, r, vel_weight, Kb, X, U):
+    """One chunk of :func:`_riccati_di_inplace`; writes gains ``Kb (T-1, N, d, 2d+1)``, ``X``, ``U``."""
+    N, T, d, _ = W.shape
+    n = 2 * d
+    f64 = torch.float64
+    a = 0.5 * dt
+    rs = r / (dt * dt)
+    Wt = W.transpose(0, 1)  # (T, N, d, d) views: per-step slices without a copy of the whole tensor
+    mut = mu.transpose(0, 1).unsqueeze(-1)  # (T, N, d, 1)
+    P = torch.zeros(N, n, n + 1, dtype=f64)
+    S = torch.empty(N, n, n + 1, dtype=f64)
+    G = torch.empty(N, d, n + 1, dtype=f64)
+    Huu = torch.empty(N, d, d, dtype=f64)
+    Wmu = torch.empty(N, d, 1, dtype=f64)
+    K = torch.empty(N, d, n + 1, dtype=f64)
+    bad = torch.zeros(N, dtype=torch.int32)
+
+    def add_cost(M, t):
+        M[:, :d, :d].add_(Wt[t])
+        torch.bmm(Wt[t], mut[t], out=Wmu)
+        M[:, :d, n].add_(Wmu[..., 0])
+        if vel_weight > 0:
+            M[:, d:n, d:n].diagonal(dim1=1, dim2=2).add_(vel_weight)
+
+    add_cost(P, T - 1)
+    for t in range(T - 2, -1, -1):
+        torch.add(P[:, d:], P[:, :d], alpha=a, out=G)  # B'^T [P | s]
+        torch.add(G[:, :, d:n], G[:, :, :d], alpha=a, out=Huu)  # B'^T P B'
+        Huu.diagonal(dim1=1, dim2=2).add_(rs)
+        Hi, info = torch.linalg.inv_ex(Huu)
+        bad |= info
+        Hi = torch.add(Hi, Hi.transpose(1, 2)).mul_(0.5 / dt)  # symmetric (Huu^-1 B^T / dt scale folded in)
+        torch.bmm(Hi, G, out=K)  # [Huu^-1 B^T P | Huu^-1 B^T s] in true units
+        torch.baddbmm(P, G[:, :, :n].transpose(1, 2), K, alpha=-dt, out=S)
+        S[:, :, d:n].add_(S[:, :, :d], alpha=dt)  # S A~ (columns)
+        S[:, d:].add_(S[:, :d], alpha=dt)  # A^T S (rows)
+        add_cost(S, t)
+        K[:, :, d:n].add_(K[:, :, :d], alpha=dt)  # K A~
+        Kb[t] = K
+        P, S = S, P
+    if bool(bad.any()):
+        raise GtnInputError("track_gaussians: R + B^T P B is singular (is the weight PSD?)")
+    Kx, kff = Kb[..., :n], Kb[..., n]
+    c = 0.5 * dt * dt
+    X[0] = x0
+    uu = torch.empty(N, d, 1, dtype=f64)
+    for t in range(T - 1):
+        x, xn = X[t], X[t + 1]
+        torch.baddbmm(kff[t].unsqueeze(-1), Kx[t], x.unsqueeze(-1), alpha=-1.0, out=uu)
+        u = uu[..., 0]
+        U[t] = u
+        torch.add(x[:, :d], x[:, d:], alpha=dt, out=xn[:, :d])
+        xn[:, :d].add_(u, alpha=c)
+        torch.add(x[:, d:], u, alpha=dt, out=xn[:, d:])
+
+
+def _riccati_di_numpy(W, mu, x0, dt, r, vel_weight):
+    """No-grad per-problem numpy/LAPACK form of :func:`_riccati_double_integrator` (for small batches).
+
+    One step is ~10 calls on 2-D arrays (~1 us each) and one LAPACK ``dposv`` (Cholesky solve of
+    ``Huu' G'``); the closed-loop roll-out is one 13x13 mat-vec per step in homogeneous coordinates.
+    Cholesky keeps ``Gx^T Huu^-1 Gx`` symmetric to rounding, so no explicit symmetrisation is needed.
+
+    Args / returns: as :func:`_riccati_double_integrator` (tensors in, tensors out).
+    """
+    N, T, d, _ = W.shape
+    n = 2 * d
+    a = 0.5 * dt
+    Wn, mun, x0n = (v.detach().cpu().numpy() for v in (W, mu, x0))
+    eye = np.eye(d)
+    Bt = np.concatenate([a * eye, eye], 1)  # B'^T = (B / dt)^T: (d, n)
+    Btt = np.ascontiguousarray(Bt.T)
+    At = np.eye(n)
+    At[d:, :d] = dt * eye  # A^T
+    Aa = np.eye(n + 1)
+    Aa[:d, d:n] = dt * eye  # A~ = blockdiag(A, 1)
+    rI = (r / (dt * dt)) * eye
+    c = 0.5 * dt * dt
+    vi = np.arange(d, n)
+    Xs = np.empty((N, T, n))
+    Us = np.empty((N, T - 1, d))
+    Ks = np.empty((N, T - 1, d, n + 1))
+    for i in range(N):
+        Qa = np.zeros((T, n, n + 1))
+        Qa[:, :d, :d] = Wn[i]
+        Qa[:, :d, n] = np.matmul(Wn[i], mun[i][..., None])[..., 0]
+        if vel_weight > 0:
+            Qa[:, vi, vi] = vel_weight
+        Kb = Ks[i]
+        P = Qa[T - 1]
+        for t in range(T - 2, -1, -1):
+            G = Bt @ P
+            Gx = G[:, :n]
+            _, K, info = lapack.dposv(Gx @ Btt + rI, G)
+            if info != 0:
+                raise GtnInputError("track_gaussians: R + B^T P B is not positive definite (is the weight PSD?)")
+            P = Qa[t] + At @ (P - Gx.T @ K) @ Aa
+            Kb[t] = K
+        Kb = Kb @ Aa
+        Kb *= 1.0 / dt
+        Ks[i] = Kb
+        # Closed loop in homogeneous coordinates: x~_{t+1} = F_t x~_t, F_t = A~ + B~ [-Kx | k].
+        BK = np.concatenate([-Kb[..., :n], Kb[..., n:]], -1)  # u_t = BK_t x~_t
+        F = np.zeros((T - 1, n + 1, n + 1))
+        F[:, :d] = c * BK
+        F[:, d:n] = dt * BK
+        F += Aa
+        X = np.empty((T, n + 1))
+        X[0, :n] = x0n[i]
+        X[0, n] = 1.0
+        for t in range(T - 1):
+            X[t + 1] = F[t] @ X[t]
+        Xs[i] = X[:, :n]
+        Us[i] = (BK @ X[:-1, :, None])[..., 0]
+    f = torch.from_numpy
+    return f(Xs), f(Us), f(np.ascontiguousarray(Ks[..., :n])), f(np.ascontiguousarray(Ks[..., n]))
