@@ -39,7 +39,7 @@ def run(cfg: DictConfig) -> dict:
     torch.set_num_threads(int(cfg.threads))
     out_dir = Path(cfg.out_dir)
     app = make_application(cfg.task.name, OmegaConf.to_container(cfg.task.params, resolve=True))
-    facts = OmegaConf.to_container(cfg.task.facts, resolve=True)
+    facts = app.fact_schema
 
     demos, demo_path = prepare_demonstrations(
         app, cfg.skills.cache_dir, cfg.skills.demos_per_branch, cfg.skills.demo_seed

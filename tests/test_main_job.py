@@ -55,16 +55,29 @@ def test_end_to_end_bin_sorting_queries_fall_and_dashboard_is_written(tmp_path, 
     cfg = make_cfg(
         tmp_path,
         demo_cache,
-        ["task=bin_sorting", "skills.executor=expert", "skills.demos_per_branch=1", "loop.n_train=10",
-         "loop.n_test=3", "loop.figure_every=5"],
+        [
+            "task=bin_sorting",
+            "skills.executor=expert",
+            "skills.demos_per_branch=1",
+            "loop.n_train=10",
+            "loop.n_test=3",
+            "loop.figure_every=5",
+        ],
     )
     summary = main_job.run(cfg)
     first, second = summary["blocks"][0], summary["blocks"][1]
     assert first["inputs_network"] + first["inputs_branch"] > second["inputs_network"] + second["inputs_branch"]
     assert summary["train_task_success"] >= 0.9
     tags = event_tags(summary["logdir"])
-    for tag in ("train/inputs_network", "train/inputs_branch", "train/lowest_confidence", "train/success",
-                "time/decision_ms", "test/success", "test/task_success"):
+    for tag in (
+        "train/inputs_network",
+        "train/inputs_branch",
+        "train/lowest_confidence",
+        "train/success",
+        "time/decision_ms",
+        "test/success",
+        "test/task_success",
+    ):
         assert tag in tags["scalars"], tag
     assert "network/figure" in tags["images"] and "selectors/branch_regions" in tags["images"]
     assert (tmp_path / "journal" / "journal.jsonl").exists()
@@ -75,7 +88,8 @@ def test_end_to_end_bin_sorting_queries_fall_and_dashboard_is_written(tmp_path, 
 def test_end_to_end_assembly_with_learned_skills_runs(tmp_path, demo_cache):
     """The paper's system on the other cell: learned skills executed physically, a short run."""
     cfg = make_cfg(
-        tmp_path, demo_cache,
+        tmp_path,
+        demo_cache,
         ["task=assembly", "skills.demos_per_branch=1", "loop.n_train=3", "loop.n_test=1", "loop.figure_every=0"],
     )
     summary = main_job.run(cfg)
@@ -83,3 +97,25 @@ def test_end_to_end_assembly_with_learned_skills_runs(tmp_path, demo_cache):
     assert (tmp_path / "skills" / "library.json").exists()
     for key in ("human_inputs", "human_inputs_last5", "test_task_success", "decision_ms", "refit_ms", "logdir"):
         assert key in summary
+
+
+def test_custom_training_script_uses_modules_without_hydra(demo_cache, capsys):
+    import custom_training
+
+    results = custom_training.main(
+        [
+            "--task",
+            "bin_sorting",
+            "--episodes",
+            "2",
+            "--demos-per-branch",
+            "1",
+            "--cache",
+            str(demo_cache),
+            "--executor",
+            "expert",
+        ]
+    )
+    assert len(results) == 2 and all(r.success for r in results)
+    assert results[0].network_queries > 0  # an empty network asks
+    assert "digraph" in capsys.readouterr().out

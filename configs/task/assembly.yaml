@@ -7,7 +7,4 @@ params:
   p_opening_left: 0.5
   lying_cone_deg: 40.0
   xy_jitter: 1.0
-facts:
-  inspection_ok: bool
-  cap_orientation: [standing, lying, upside_down, tilted]
 paper_inputs_per_block: {skill: [16, 12, 5, 2], branch: [4, 2, 1, 0]}

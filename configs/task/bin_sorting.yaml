@@ -6,10 +6,5 @@ params:
   p_barcode_top: 0.4
   p_barcode_bottom: 0.2
   p_product_a: 0.5
-# What perception reports, as the features encode it.
-facts:
-  barcode_face: [top, bottom, side]
-  scanned: bool
-  product: [A, B, unknown]
 # The paper's Fig. 8 (human inputs per block of 5 executions, read off +-1).
 paper_inputs_per_block: {skill: [23, 14, 3, 1], branch: [10, 6, 2, 2]}

@@ -77,6 +77,12 @@ class Application(abc.ABC):
         """Skill name -> ``SkillSpec`` (objects = the frames after the robot's, branches)."""
 
     @property
+    def fact_schema(self) -> dict[str, Any]:
+        """The discrete facts perception reports, for feature encoders: name -> ``"bool"``,
+        ``"number"`` or the list of categories (see ``gtn_torch.features.extractors.FactEncoder``)."""
+        return {}
+
+    @property
     @abc.abstractmethod
     def tolerances(self) -> dict[str, float]:
         """The success tolerances used by ``is_solved`` (metres / radians), for reports and docs."""

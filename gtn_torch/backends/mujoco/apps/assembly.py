@@ -230,6 +230,10 @@ class Assembly(Application):
         return dict(self._skills)
 
     @property
+    def fact_schema(self) -> dict[str, Any]:
+        return {"inspection_ok": "bool", "cap_orientation": ["standing", "lying", "upside_down", "tilted"]}
+
+    @property
     def tolerances(self) -> dict[str, float]:
         return {
             "peg_xy_m": 0.006,

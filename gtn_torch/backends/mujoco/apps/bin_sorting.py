@@ -260,6 +260,10 @@ class BinSorting(Application):
         return dict(self._skills)
 
     @property
+    def fact_schema(self) -> dict[str, Any]:
+        return {"barcode_face": ["top", "bottom", "side"], "scanned": "bool", "product": ["A", "B", "unknown"]}
+
+    @property
     def tolerances(self) -> dict[str, float]:
         return {
             "slot_xy_m": 0.02,
