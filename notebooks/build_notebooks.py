@@ -1,0 +1,87 @@
+"""Writes the notebooks of this folder (edit here, then run: python notebooks/build_notebooks.py)."""
+
+from pathlib import Path
+
+import nbformat as nbf
+
+out = Path(__file__).resolve().parent
+
+
+def nb(cells):
+    n = nbf.v4.new_notebook()
+    n.cells = [nbf.v4.new_markdown_cell(c[1]) if c[0] == "md" else nbf.v4.new_code_cell(c[1]) for c in cells]
+    n.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    return n
+
+
+learn = nb(
+    [
+        (
+            "md",
+            "# Learn a skill from demonstrations and reproduce it in a new situation\n\nSix demonstrations of a reaching skill with two branches (from the top, from the side), each defined relative to a start frame and an object frame. We learn a TP-HSMM with one left-to-right chain per branch and retrieve trajectories for held-out frame pairs (product of Gaussians, explicit-duration Viterbi, LQR).",
+        ),
+        (
+            "code",
+            "import os, torch\nimport matplotlib.pyplot as plt\nfrom gtn_torch.skills.synthetic import make_reaching_dataset\nfrom gtn_torch.skills.tp_hsmm import TPHSMM\nfrom gtn_torch.skills.retrieval import retrieve\ntorch.set_num_threads(1)\nSMALL = os.environ.get('GTN_NOTEBOOK_SMALL') == '1'\ndata = make_reaching_dataset(n_demos=6, n_test=2 if SMALL else 4, seed=0)\nprint(data.spec, len(data.demos), 'demos of', data.demos[0].n_steps, 'steps')",
+        ),
+        (
+            "code",
+            "model = TPHSMM.fit(data.demos, data.spec, data.manifold)\nprint('EM iterations:', model.fit_info['n_iter'], 'final log-likelihood:', round(model.fit_info['loglik'][-1], 1))\nprint('mean durations [steps] of branch', model.branches[0], model.duration_mean(0).round().tolist())",
+        ),
+        (
+            "md",
+            "## Reproduction for new frames\nEach panel: the ground-truth motion for a held-out start/object pair (grey), the retrieved reference (colour) and the component means (dots).",
+        ),
+        (
+            "code",
+            "fig = plt.figure(figsize=(10, 4))\nerrors = []\nfor i, (frames, branch, truth) in enumerate(zip(data.test_frames, data.test_branches, data.test_trajectories)):\n    r = retrieve(model, branch, frames, truth[0])\n    ax = fig.add_subplot(1, len(data.test_frames), i + 1, projection='3d')\n    ax.plot(*truth[:, :3].T, color='grey', label='ground truth')\n    ax.plot(*r.observations[:, :3].T, label=f'retrieved ({branch})')\n    ax.scatter(*r.mu[:, :3].T, s=10)\n    ax.set_title(f'held-out pair {i}'); ax.legend(fontsize=6)\n    errors.append(torch.cdist(truth[:, :3], r.observations[:, :3]).min(1).values.mean().item())\nplt.tight_layout(); plt.show()\nprint('mean path deviation [mm]:', [round(1e3 * e, 1) for e in errors])",
+        ),
+    ]
+)
+
+teach = nb(
+    [
+        (
+            "md",
+            "# Teach a task network with the simulated operator and inspect its selectors\n\nBin sorting on the MuJoCo Panda. The scripted skills execute (`executor='expert'`) so that this notebook shows the coordination alone; switch to `'learned'` for the paper's full system.",
+        ),
+        (
+            "code",
+            "import os, torch\nimport matplotlib.pyplot as plt\nfrom gtn_torch.backends.mujoco.apps import make_application\nfrom gtn_torch.coordination import CoordinatorConfig, SimulatedOperator\nfrom gtn_torch.features.factories import edge_feature, relative_frame_chain\nfrom gtn_torch.pipeline import SkillExecutor, build_coordinator, logistic_selector_factory, prepare_demonstrations, start_states_by_skill\nfrom gtn_torch.loops.figures import branch_selector_regions\ntorch.set_num_threads(1)\nSMALL = os.environ.get('GTN_NOTEBOOK_SMALL') == '1'\nCACHE = os.environ.get('GTN_CACHE', 'data_cache')\napp = make_application('bin_sorting')\ndemos, path = prepare_demonstrations(app, CACHE, demos_per_branch=1 if SMALL else 2)\nprint(len(demos), 'demonstrations from', path)",
+        ),
+        (
+            "code",
+            "backend = app.make_backend()\ncoordinator = build_coordinator(\n    app, demos, SkillExecutor(backend, app, kind='expert'), SimulatedOperator(app),\n    relative_frame_chain(app.skills, app.fact_schema), edge_feature(app.skills, app.fact_schema),\n    logistic_selector_factory(l2=0.3), edge_selector_params={'l2': 0.3}, config=CoordinatorConfig(novelty_threshold=3.0))\nresults = []\nfor episode in range(4 if SMALL else 12):\n    instance = app.sample_instance(episode)\n    results.append(coordinator.run_episode(backend.reset(instance), instance.goal, episode))\n    r = results[-1]\n    print(episode + 1, 'solved' if r.success else r.reason, 'inputs:', r.network_queries, '+', r.branch_queries, [s for s, _ in r.plan])",
+        ),
+        (
+            "code",
+            "fig, axes = plt.subplots(1, 2, figsize=(11, 4))\naxes[0].bar(range(1, len(results) + 1), [r.network_queries for r in results], label='network')\naxes[0].bar(range(1, len(results) + 1), [r.branch_queries for r in results], bottom=[r.network_queries for r in results], label='branch')\naxes[0].set_xlabel('execution'); axes[0].set_ylabel('human inputs'); axes[0].legend()\ncoordinator.gtn.draw(axes[1])\nplt.tight_layout(); plt.show()",
+        ),
+        ("md", "## Decision regions of the pick selector over the box position (like the paper's Fig. 7)"),
+        (
+            "code",
+            "fig = branch_selector_regions(coordinator, start_states_by_skill(demos), skill='pick_bin')\nplt.show()\nprint(coordinator.gtn.to_dot())",
+        ),
+    ]
+)
+
+sweep = nb(
+    [
+        (
+            "md",
+            "# Analyse a sweep\n\nReads the `summary.json` of every job of a sweep (`python experiments/run.py experiment=table1`), prints Table I with 95% intervals over seeds and draws Fig. 8 beside the paper's numbers.",
+        ),
+        (
+            "code",
+            "import os, json\nfrom pathlib import Path\nfrom IPython.display import Image, Markdown, display\nfrom gtn_torch.reporting import report, load_summaries\nSWEEP = Path(os.environ.get('GTN_SWEEP_DIR', 'multirun/table1'))\nresult = report(SWEEP)\ndisplay(Markdown((SWEEP / 'table1.md').read_text()))",
+        ),
+        ("code", "display(Image(filename=str(SWEEP / 'fig8.png')))"),
+        (
+            "code",
+            "from collections import defaultdict\nper_method = defaultdict(list)\nfor s in load_summaries(SWEEP):\n    per_method[(s['task'], s['method'])].append((s['seed'], s['human_inputs'], s['human_inputs_last5'], s['test_task_success']))\nfor key, rows in sorted(per_method.items()):\n    print(key, 'seed, inputs, inputs 16-20, test success:', sorted(rows))",
+        ),
+    ]
+)
+for name, n in (("01_learn_a_skill", learn), ("02_teach_a_network", teach), ("03_analyse_a_sweep", sweep)):
+    nbf.write(n, out / f"{name}.ipynb")
+print("ok")
