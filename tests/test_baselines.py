@@ -15,9 +15,10 @@ from scipy.spatial.transform import Rotation
 from gtn_torch.backends.application import Application
 from gtn_torch.backends.base import Backend, ExecutionOutcome, TaskInstance
 from gtn_torch.backends.mujoco.apps import make_application
-from gtn_torch.baselines import ExpertExecutor, ManualPolicy, RuleSet, TmpPlanner, agreement, state_changed, state_key
+from gtn_torch.baselines import ManualPolicy, RuleSet, TmpPlanner, agreement, state_changed, state_key
 from gtn_torch.baselines.tmp import safe_truth
 from gtn_torch.errors import GtnInputError
+from gtn_torch.pipeline import SkillExecutor
 from gtn_torch.skills.spec import SkillSpec
 from gtn_torch.state import State
 
@@ -117,7 +118,7 @@ def _toy_step(x: float, painted: bool, skill: str, branch: str) -> tuple[float, 
 def _toy_executor(backend: _ToyBackend):
     calls = []
 
-    def execute(skill, branch, state):
+    def execute(skill, branch, state, goal=None):
         calls.append((skill, branch))
         s = backend.state
         x, painted, aborted, ee_x = _toy_step(s.objects["o"][0].item(), s.facts["painted"], skill, branch)
@@ -227,15 +228,15 @@ def _find(app, pred, start=0):
 
 
 def _expert_plan(app, be, inst):
-    ex = ExpertExecutor(app, be)
-    ex.bind_instance(inst)
+    ex = SkillExecutor(be, app, kind="expert")
+    goal = inst.goal
     s, plan = be.reset(inst), []
     for _ in range(8):
         d = app.expert_decision(s, inst.goal)
         if d is None:
             return plan
         plan.append(d)
-        s = ex(*d, s).final_state
+        s = ex(*d, s, goal).final_state
     raise AssertionError("the expert did not solve the instance")
 
 
@@ -253,7 +254,7 @@ def bin_sorting():
 
 def _check_tmp_solves(app, be, inst, max_depth, budget):
     expert = _expert_plan(app, be, inst)
-    planner = TmpPlanner(app, be, ExpertExecutor(app, be), max_depth=max_depth, time_budget_s=budget)
+    planner = TmpPlanner(app, be, SkillExecutor(be, app, kind="expert"), max_depth=max_depth, time_budget_s=budget)
     res = planner.run_episode(inst, 0)
     assert res.success, (res.reason, res.plan, res.info)
     # the plan is as short as the expert's and uses the same skills (a branch may differ where both work)
@@ -275,16 +276,18 @@ def test_tmp_finds_assembly_plan(assembly):
 def test_tmp_respects_time_budget(bin_sorting):
     app, be = bin_sorting
     inst = _find(app, lambda i: i["case"].startswith("corner") and i["barcode"] == "top")  # 5 skills
-    res = TmpPlanner(app, be, ExpertExecutor(app, be), time_budget_s=1e-3).run_episode(inst)
+    res = TmpPlanner(app, be, SkillExecutor(be, app, kind="expert"), time_budget_s=1e-3).run_episode(inst)
     s = res.info["searches"][0]
     assert not res.success and res.reason == "no_plan" and res.plan == [] and res.steps == []
     assert s["budget_exhausted"] and s["rollouts"] <= 1
-    res = TmpPlanner(app, be, ExpertExecutor(app, be), max_rollouts=3).run_episode(inst)
+    res = TmpPlanner(app, be, SkillExecutor(be, app, kind="expert"), max_rollouts=3).run_episode(inst)
     assert res.info["rollouts"] == 3 and not res.success
 
 
+@pytest.mark.slow
 def test_tmp_finds_bin_sorting_plan(bin_sorting):
-    """Box next to a wall, barcode on a side, product B: pick_bin(wall), scan, sort (~80 rollouts)."""
+    """Box next to a wall, barcode on a side, product B: pick_bin(wall), scan, sort (78 rollouts, ~10 s
+    on an idle core)."""
     app, be = bin_sorting
     inst = _find(app, lambda i: i["case"].startswith("wall") and i["barcode"] == "side" and i["product"] == "B")
     res = _check_tmp_solves(app, be, inst, max_depth=3, budget=300.0)
@@ -432,12 +435,12 @@ def test_rule_engine_frames_euler_and_unions(tmp_path):
 def _visited_states(app, be, seeds, off_nominal_rng=None):
     """States the expert passes through on ``seeds`` (and, with an rng, one random other action's
     outcome from each of them: states off the nominal path)."""
-    ex = ExpertExecutor(app, be)
+    ex = SkillExecutor(be, app, kind="expert")
     pairs, off = [], []
     cands = app.skill_branches()
     for seed in seeds:
         inst = app.sample_instance(seed)
-        ex.bind_instance(inst)
+        goal = inst.goal
         s = be.reset(inst)
         for _ in range(8):
             pairs.append((s, inst.goal))
@@ -448,16 +451,16 @@ def _visited_states(app, be, seeds, off_nominal_rng=None):
                 alt = cands[off_nominal_rng.integers(len(cands))]
                 if alt != d:
                     snap = be.save_state()
-                    off.append((ex(*alt, s).final_state, inst.goal))
+                    off.append((ex(*alt, s, goal).final_state, inst.goal))
                     be.restore_state(snap)
-            s = ex(*d, s).final_state
+            s = ex(*d, s, goal).final_state
     return pairs, off
 
 
 @pytest.mark.parametrize("name", ["assembly", "bin_sorting"])
 def test_man_agrees_with_expert_and_solves(name, assembly, bin_sorting):
     app, be = assembly if name == "assembly" else bin_sorting
-    pol = ManualPolicy(RULES / f"{name}.yaml", app, ExpertExecutor(app, be))
+    pol = ManualPolicy(RULES / f"{name}.yaml", app, SkillExecutor(be, app, kind="expert"))
     initial = [(i.initial, i.goal) for i in (app.sample_instance(s) for s in range(1000, 1300))]
     visited, _ = _visited_states(app, be, range(4))
     rep = agreement(pol, app, initial + visited)
@@ -488,7 +491,7 @@ def test_man_reports_where_rules_fail(assembly):
     turned = TaskInstance(
         State(inst.initial.ee_pose, inst.initial.gripper, objs, inst.initial.facts), inst.goal, inst.seed, inst.info
     )
-    pol = ManualPolicy(RULES / "assembly.yaml", app, ExpertExecutor(app, be))
+    pol = ManualPolicy(RULES / "assembly.yaml", app, SkillExecutor(be, app, kind="expert"))
     res = pol.run_episode(turned, be)
     assert not res.success and res.reason == "no_rule" and res.plan == [("pick", "lying")]
     explain = dict(res.info["no_rule_explain"])
@@ -502,7 +505,7 @@ def test_man_reports_where_rules_fail(assembly):
 def test_man_agreement_many_states(name):
     app = make_application(name)
     be = app.make_backend()
-    pol = ManualPolicy(RULES / f"{name}.yaml", app, ExpertExecutor(app, be))
+    pol = ManualPolicy(RULES / f"{name}.yaml", app, SkillExecutor(be, app, kind="expert"))
     visited, off = _visited_states(app, be, range(40), np.random.default_rng(0))
     rep_v, rep_o = agreement(pol, app, visited), agreement(pol, app, off)
     print(name, "visited", rep_v, "off-nominal", rep_o)
@@ -510,3 +513,37 @@ def test_man_agreement_many_states(name):
     wins = sum(pol.run_episode(app.sample_instance(s), be, s).success for s in range(100, 120))
     print(name, "MAN solved", wins, "/ 20")
     assert wins >= 16
+
+
+@pytest.mark.slow
+def test_man_stress_caps_turned_about_their_axis():
+    """Lying caps turned by k * 90 deg about their own axis (a square cap lies on any side wall): the
+    designer's held-cap opening rules miss some; every miss is a missing rule, never a wrong action."""
+    app = make_application("assembly")
+    be = app.make_backend()
+    ex = SkillExecutor(be, app, kind="expert")
+    pol = ManualPolicy(RULES / "assembly.yaml", app, ex)
+    rng = np.random.default_rng(5)
+    pairs = []
+    for seed in range(24):
+        inst = app.sample_instance(seed)
+        cap = inst.initial.objects["cap"].numpy().copy()
+        turn = Rotation.from_euler("z", 90 * int(rng.integers(4)), degrees=True)
+        cap[3:] = (Rotation.from_quat(cap[3:], scalar_first=True) * turn).as_quat(scalar_first=True)
+        objs = dict(inst.initial.objects)
+        objs["cap"] = torch.tensor(cap)
+        turned = TaskInstance(
+            State(inst.initial.ee_pose, inst.initial.gripper, objs, inst.initial.facts), inst.goal, seed, inst.info
+        )
+        goal = turned.goal
+        s = be.reset(turned)
+        for _ in range(6):
+            pairs.append((s, inst.goal))
+            d = safe_truth(app, s, inst.goal)
+            if not isinstance(d, tuple):
+                break
+            s = ex(*d, s, goal).final_state
+    rep = agreement(pol, app, pairs)
+    print("assembly, turned caps", rep)
+    assert rep["no_rule"] == rep["n"] - rep["agree"]
+    assert all(k.startswith("re_orient/") and k.endswith("-> none") for k in rep["disagreements"])

@@ -220,3 +220,46 @@ def test_bad_inputs_raise_with_names():
         RelativeFrameChain({"x": SkillSpec("x", ("cup",))})(s, "x")
     with pytest.raises(GtnInputError, match="rotation"):
         RelativeFrameChain(SKILLS, rotation="euler")
+
+
+def _with_cap(state: State, pose) -> State:
+    import dataclasses
+
+    objects = dict(state.objects)
+    objects["cap"] = torch.as_tensor(pose, dtype=torch.float64)
+    return dataclasses.replace(state, objects=objects)
+
+
+def test_canonical_pose_matches_the_skill_library():
+    from gtn_torch.features.extractors import canonical_pose
+    from gtn_torch.skills.library import canonical_symmetric_pose
+
+    rng = np.random.default_rng(3)
+    poses = torch.tensor([rand_pose(rng) for _ in range(200)], dtype=torch.float64)
+    for group in ("cube", "square_z"):
+        torch.testing.assert_close(canonical_pose(poses, group), canonical_symmetric_pose(poses, group))
+
+
+def test_symmetric_object_features_ignore_the_symmetry():
+    """A cube turned by one of its symmetries (another face up) is the same cube: with
+    ``canonical_symmetric`` the chain and edge features do not change; without it they do."""
+    skills = {"pick": SkillSpec("pick", ("cap",), ("a", "b"), object_symmetries=(("cap", "cube"),))}
+    rng = np.random.default_rng(4)
+    state, goal = rand_state(rng), rand_state(rng)
+    turn = Rotation.from_euler("x", 90, degrees=True) * Rotation.from_euler("z", 180, degrees=True)
+    cap = state.object_pose("cap").numpy()
+    r = Rotation.from_quat([*cap[4:], cap[3]]) * turn  # a rotation in the cube's own frame
+    q = r.as_quat()
+    turned = _with_cap(state, [*cap[:3], q[3], q[0], q[1], q[2]])
+    chain = RelativeFrameChain(skills, canonical_symmetric=True)
+    edge = EdgeFeature.for_skills(skills, canonical_symmetric=True)
+    assert chain.object_symmetries == {"cap": "cube"} and edge.object_symmetries == {"cap": "cube"}
+    torch.testing.assert_close(chain(turned, skills["pick"]), chain(state, skills["pick"]))
+    torch.testing.assert_close(edge(turned, "pick", goal), edge(state, "pick", goal))
+    plain = RelativeFrameChain(skills)
+    assert not torch.allclose(plain(turned, skills["pick"]), plain(state, skills["pick"]))
+    for ex in (chain, edge):  # the symmetries survive a checkpoint
+        again = extractor_from_config(ex.config())
+        torch.testing.assert_close(again(turned, "pick", goal), ex(turned, "pick", goal))
+    with pytest.raises(GtnInputError, match="object_symmetries"):
+        RelativeFrameChain(skills, object_symmetries={"cap": "sphere"})

@@ -6,6 +6,7 @@ import dataclasses
 import pytest
 import torch
 
+from gtn_torch.backends.application import TaskFailedError
 from gtn_torch.backends.mujoco.apps import make_application
 from gtn_torch.backends.mujoco.demonstrator import generate_demonstrations
 from gtn_torch.skills.library import SkillLibrary
@@ -42,10 +43,13 @@ def _run_tasks(app, lib, seeds):
         inst = app.sample_instance(seed)
         state = backend.reset(inst)
         for _ in range(12):
-            d = app.expert_decision(state, inst.goal)
+            try:
+                d = app.expert_decision(state, inst.goal)
+            except TaskFailedError:  # a learned skill left the scene unrecoverable
+                break
             if d is None:
                 break
-            out = backend.execute(lib.reference(*d, state))
+            out = backend.execute(lib.reference(*d, state, inst.goal))
             good = app.skill_effect_reached(*d, state, out.final_state)
             total[d] += 1
             ok[d] += good

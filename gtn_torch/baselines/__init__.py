@@ -10,10 +10,9 @@ per execution with its decision time, and method-specific numbers in ``EpisodeRe
 """
 
 from gtn_torch.baselines.manual import ManualPolicy, RuleSet, agreement
-from gtn_torch.baselines.tmp import ExpertExecutor, SearchResult, TmpPlanner, state_changed, state_key
+from gtn_torch.baselines.tmp import SearchResult, TmpPlanner, state_changed, state_key
 
 __all__ = [
-    "ExpertExecutor",
     "ManualPolicy",
     "RuleSet",
     "SearchResult",

@@ -51,7 +51,7 @@ from scipy.spatial.transform import Rotation
 
 from gtn_torch.backends.application import Application
 from gtn_torch.backends.base import Backend, TaskInstance
-from gtn_torch.baselines.tmp import ExecuteSkill, baseline_step, bind_executor, count_wrong, safe_truth
+from gtn_torch.baselines.tmp import ExecuteSkill, baseline_step, count_wrong, safe_truth
 from gtn_torch.coordination.coordinator import EpisodeResult
 from gtn_torch.coordination.gtn import START
 from gtn_torch.errors import GtnInputError
@@ -315,8 +315,8 @@ class ManualPolicy:
     Args:
         rules_path: the YAML rule file (validated against ``app`` on load).
         app: the application (``is_solved``; ``expert_decision`` only to count wrong decisions).
-        execute_skill: ``(skill, branch, state) -> ExecutionOutcome`` on the backend given to
-            :meth:`run_episode`; a ``bind_instance(instance)`` method, if present, is called per episode.
+        execute_skill: ``(skill, branch, state, goal) -> ExecutionOutcome`` on the backend given to
+            :meth:`run_episode`.
         max_steps: skill executions per episode before giving up.
     """
 
@@ -350,7 +350,6 @@ class ManualPolicy:
         ``n_rules`` and, for ``no_rule``, ``no_rule_state`` (the state, ``State.to_dict()``) and
         ``no_rule_explain`` (each rule's first failing condition there).
         """
-        bind_executor(self.execute_skill, instance)
         state = backend.reset(instance)
         goal = instance.goal
         res = EpisodeResult(episode=int(episode), success=False, reason="max_steps", frozen=True, steps=[])
@@ -372,7 +371,7 @@ class ManualPolicy:
                 info["no_rule_explain"] = self.rules.explain(state)
                 break
             truth = safe_truth(self.app, state, goal)
-            outcome = self.execute_skill(rule.skill, rule.branch, state)
+            outcome = self.execute_skill(rule.skill, rule.branch, state, goal)
             fired.append(rule.name)
             res.plan.append((rule.skill, rule.branch))
             res.steps.append(baseline_step(step, node, rule.skill, rule.branch, truth, dt, outcome.aborted, "rule"))

@@ -17,8 +17,8 @@ The first rollout that solves the goal ends the search: the plan is the shortest
 It is then executed "for real" from the restored initial state on the same backend, and that execution
 is what the returned :class:`EpisodeResult` reports. Search statistics go into ``EpisodeResult.info``.
 
-Also here, shared with :mod:`gtn_torch.baselines.manual`: :class:`ExpertExecutor` (the scripted skills
-as an ``execute_skill``) and the helpers that turn a baseline's decisions into ``StepRecord`` s.
+Also here, shared with :mod:`gtn_torch.baselines.manual`: the helpers that turn a baseline's decisions
+into ``StepRecord`` s.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from gtn_torch.coordination.gtn import START
 from gtn_torch.errors import GtnInputError
 from gtn_torch.state import State
 
-ExecuteSkill = Callable[[str, str, State], ExecutionOutcome]
+ExecuteSkill = Callable[[str, str, State, State], ExecutionOutcome]  # (skill, branch, state, goal)
 
 # What a failing skill execution may raise (an unreachable reference, a degenerate state) without
 # stopping the search: ValueError covers GtnInputError.
@@ -50,40 +50,6 @@ _EXECUTION_ERRORS = (ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlg
 # ---------------------------------------------------------------------------------------------------
 # Shared helpers
 # ---------------------------------------------------------------------------------------------------
-
-
-class ExpertExecutor:
-    """``(skill, branch, state) -> ExecutionOutcome``: the application's scripted skill on ``backend``.
-
-    The scripted ``sort`` needs the goal (its slot), so the baselines call :meth:`bind_instance` with
-    each task before executing; any ``execute_skill`` may offer that hook.
-
-    Args:
-        app: the application (``expert_reference``).
-        backend: where the reference is executed.
-        rng: demonstrator variation (None: the nominal, deterministic execution).
-    """
-
-    def __init__(self, app: Application, backend: Backend, rng: np.random.Generator | None = None) -> None:
-        self.app, self.backend, self.rng = app, backend, rng
-        self.goal: State | None = None
-        self.calls = 0
-
-    def bind_instance(self, instance: TaskInstance) -> None:
-        self.goal = instance.goal
-
-    def __call__(self, skill: str, branch: str, state: State) -> ExecutionOutcome:
-        if self.goal is None:
-            raise GtnInputError("ExpertExecutor: call bind_instance(instance) before executing a skill")
-        self.calls += 1
-        return self.backend.execute(self.app.expert_reference(skill, branch, state, self.goal, self.rng))
-
-
-def bind_executor(execute_skill: ExecuteSkill, instance: TaskInstance) -> None:
-    """Tell ``execute_skill`` the task at hand when it wants to know (``bind_instance`` hook)."""
-    hook = getattr(execute_skill, "bind_instance", None)
-    if callable(hook):
-        hook(instance)
 
 
 def safe_truth(app: Application, state: State, goal: State) -> tuple[str, str] | None | str:
@@ -221,9 +187,8 @@ class TmpPlanner:
             wrong decisions only).
         backend: a simulator backend with ``save_state`` / ``restore_state``; rollouts and the final
             execution both run on it.
-        execute_skill: ``(skill, branch, state) -> ExecutionOutcome`` on ``backend`` (learned skills in
-            experiments; :class:`ExpertExecutor` in tests). A ``bind_instance(instance)`` method, if
-            present, is called at the start of every episode.
+        execute_skill: ``(skill, branch, state, goal) -> ExecutionOutcome`` on ``backend``
+            (:class:`gtn_torch.pipeline.SkillExecutor`: learned skills, or the scripted ones in tests).
         max_depth: longest sequence searched.
         time_budget_s: wall-time budget of one search (the paper: 10 min).
         max_rollouts: optional cap on rollouts per search (None: only the time budget).
@@ -322,7 +287,7 @@ class TmpPlanner:
                 self.backend.restore_state(node.snapshot)
                 rollouts += 1
                 try:
-                    outcome = self.execute_skill(skill, branch, node.state)
+                    outcome = self.execute_skill(skill, branch, node.state, goal)
                 except _EXECUTION_ERRORS:
                     pruned["error"] += 1
                     continue
@@ -360,7 +325,6 @@ class TmpPlanner:
         ``search_time_s`` (all searches), ``rollouts``, ``solved_in_simulation``, ``plan_length``,
         ``searches`` (one ``SearchResult.to_info()`` per search), ``time_budget_s`` and ``max_depth``.
         """
-        bind_executor(self.execute_skill, instance)
         state = self.backend.reset(instance)
         goal = instance.goal
         res = EpisodeResult(episode=int(episode), success=False, reason="no_plan", frozen=True, steps=[])
@@ -379,7 +343,7 @@ class TmpPlanner:
             pending_time = found.search_time_s
             for skill, branch in found.plan:
                 truth = safe_truth(self.app, state, goal)
-                outcome = self.execute_skill(skill, branch, state)
+                outcome = self.execute_skill(skill, branch, state, goal)
                 res.plan.append((skill, branch))
                 # later steps of a plan are a look-up: their decision time is 0
                 res.steps.append(

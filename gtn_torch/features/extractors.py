@@ -13,6 +13,16 @@ Orientation encoding (documented once, used everywhere here):
 
 A relative translation ``b_ij = R(q_i)^T (p_j - p_i)`` is the position of frame ``j`` in frame ``i``
 (3 numbers). Facts are appended as numbers by a :class:`FactEncoder` with a declared schema.
+
+Symmetric objects (beyond the paper, switchable): an object whose pose is defined only up to a
+rotation group (``SkillSpec.object_symmetries``, e.g. a cube box) has many equal orientations, and a
+relative frame built from its recorded orientation mixes them: a box lying on another face rotates
+``R_box^T (p_bin - p_box)`` by 90 deg and the wall it stands at is lost. With ``object_symmetries``
+(object -> group; :meth:`RelativeFrameChain` and :meth:`EdgeFeature.for_skills` take
+``canonical_symmetric=True`` to collect them from the skills) every such pose is replaced by its
+canonical equivalent (:func:`gtn_torch.skills.library.canonical_symmetric_pose`, the same
+canonicalisation as the skill models) before any relative transform is taken. Facts (e.g. which face
+the barcode is on) still carry what the orientation told.
 """
 
 from __future__ import annotations
@@ -23,15 +33,18 @@ from typing import Any
 
 import torch
 from pytorch_kinematics.transforms import (
+    matrix_to_quaternion,
     quaternion_apply,
     quaternion_invert,
     quaternion_raw_multiply,
     quaternion_to_axis_angle,
+    quaternion_to_matrix,
     standardize_quaternion,
 )
 
 from gtn_torch.errors import GtnInputError
-from gtn_torch.skills.spec import SkillSpec
+from gtn_torch.skills.library import _symmetry_rotations
+from gtn_torch.skills.spec import SYMMETRY_GROUPS, SkillSpec
 from gtn_torch.state import State
 
 ROTATIONS = ("quat", "logmap")
@@ -138,6 +151,52 @@ def _objects_of(
         ) from None
 
 
+def _symmetries_of(skills: Mapping[str, SkillSpec]) -> dict[str, str]:
+    """object -> symmetry group over all skills (``SkillSpec.object_symmetries``)."""
+    out: dict[str, str] = {}
+    for spec in skills.values():
+        for obj, group in spec.object_symmetries:
+            if out.get(obj, group) != group:
+                raise GtnInputError(f"skills: object {obj!r} has two symmetry groups {out[obj]!r} and {group!r}")
+            out[obj] = group
+    return out
+
+
+def _check_symmetries(object_symmetries: Mapping[str, str] | None) -> dict[str, str]:
+    out = {str(k): str(v) for k, v in (object_symmetries or {}).items()}
+    bad = {k: v for k, v in out.items() if v not in SYMMETRY_GROUPS}
+    if bad:
+        raise GtnInputError(f"object_symmetries: expected groups in {list(SYMMETRY_GROUPS)}, got {bad}")
+    return out
+
+
+_GROUPS: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def canonical_pose(pose: torch.Tensor, group: str) -> torch.Tensor:
+    """(..., 7) the pose with the equivalent orientation closest to the world axes.
+
+    Same result as :func:`gtn_torch.skills.library.canonical_symmetric_pose` (argmax over the group of
+    ``trace(R G_i)``), with the group's matrices and quaternions computed once: this runs on every
+    decision.
+    """
+    if group not in _GROUPS:
+        G = _symmetry_rotations(group)  # (G, 3, 3)
+        _GROUPS[group] = (G.transpose(-1, -2).contiguous(), matrix_to_quaternion(G))
+    Gt, qG = _GROUPS[group]
+    R = quaternion_to_matrix(pose[..., 3:])  # (..., 3, 3)
+    best = (R[..., None, :, :] * Gt).sum((-1, -2)).argmax(-1)  # trace(R G_i) = sum(R * G_i^T)
+    q = standardize_quaternion(quaternion_raw_multiply(pose[..., 3:], qG[best]))
+    return torch.cat([pose[..., :3], q], -1)
+
+
+def object_pose(state: State, name: str, object_symmetries: Mapping[str, str]) -> torch.Tensor:
+    """(7,) pose of object ``name``; canonical (see module docstring) if it has a symmetry group."""
+    pose = state.object_pose(name)
+    group = object_symmetries.get(name)
+    return pose if group is None else canonical_pose(pose, group)
+
+
 def _check_state(state: Any, name: str) -> State:
     if not isinstance(state, State):
         raise GtnInputError(f"{name}: expected a gtn_torch.state.State, got {type(state).__name__}")
@@ -180,6 +239,10 @@ class RelativeFrameChain(FeatureExtractor):
         facts: fact schema for :class:`FactEncoder`.
         rotation: ``"quat"`` | ``"logmap"``.
         include_gripper: append the gripper value (1 number) after the chain.
+        objects_by_node: extra node -> objects entries (for calls with a node name).
+        object_symmetries: object -> symmetry group; those poses are canonicalised first (module
+            docstring). Default: none (the paper).
+        canonical_symmetric: also collect ``object_symmetries`` from ``skills``.
     """
 
     name = "relative_frame_chain"
@@ -191,7 +254,12 @@ class RelativeFrameChain(FeatureExtractor):
         rotation: str = "quat",
         include_gripper: bool = False,
         objects_by_node: Mapping[str, Sequence[str]] | None = None,
+        object_symmetries: Mapping[str, str] | None = None,
+        canonical_symmetric: bool = False,
     ) -> None:
+        self.object_symmetries = _check_symmetries(object_symmetries)
+        if canonical_symmetric:
+            self.object_symmetries = {**_symmetries_of(skills or {}), **self.object_symmetries}
         self.rotation = _check_rotation(rotation)
         self.facts = FactEncoder(facts)
         self.include_gripper = bool(include_gripper)
@@ -202,7 +270,7 @@ class RelativeFrameChain(FeatureExtractor):
 
     def chain(self, state: State, objects: Sequence[str]) -> torch.Tensor:
         """(len(objects) * (3 + rot),) chain of relative transforms between consecutive frames."""
-        frames = [state.ee_pose] + [state.object_pose(o) for o in objects]
+        frames = [state.ee_pose] + [object_pose(state, o, self.object_symmetries) for o in objects]
         if len(frames) < 2:
             return torch.zeros(0, dtype=torch.float64)
         poses = torch.stack(frames)  # (P+1, 7)
@@ -229,6 +297,7 @@ class RelativeFrameChain(FeatureExtractor):
             "rotation": self.rotation,
             "include_gripper": self.include_gripper,
             "objects_by_node": {k: list(v) for k, v in self.objects_by_node.items()},
+            "object_symmetries": dict(self.object_symmetries),
         }
 
 
@@ -243,6 +312,8 @@ class EdgeFeature(FeatureExtractor):
     over the same frames, followed by the goal's facts.
 
     Virtual nodes (``"start"``) need their objects in ``objects_by_node`` (typically all objects).
+    Objects in ``object_symmetries`` are canonicalised first, in the state and in the goal (module
+    docstring).
     """
 
     name = "edge_feature"
@@ -253,20 +324,34 @@ class EdgeFeature(FeatureExtractor):
         facts: Mapping[str, Any] | None = None,
         rotation: str = "quat",
         translation: str = "world",
+        object_symmetries: Mapping[str, str] | None = None,
     ) -> None:
+        self.object_symmetries = _check_symmetries(object_symmetries)
         if translation not in ("world", "body"):
             raise GtnInputError(f"translation: expected 'world' or 'body', got {translation!r}")
         self.translation = translation
         self.rotation = _check_rotation(rotation)
         self.objects_by_node = {str(k): tuple(v) for k, v in objects_by_node.items()}
         self.facts = FactEncoder(facts)
-        self._chain = RelativeFrameChain(facts=facts, rotation=rotation, objects_by_node=self.objects_by_node)
+        self._chain = RelativeFrameChain(
+            facts=facts,
+            rotation=rotation,
+            objects_by_node=self.objects_by_node,
+            object_symmetries=self.object_symmetries,
+        )
 
     @classmethod
     def for_skills(
-        cls, skills: Mapping[str, SkillSpec], start_objects: Sequence[str] | None = None, **kwargs: Any
+        cls,
+        skills: Mapping[str, SkillSpec],
+        start_objects: Sequence[str] | None = None,
+        canonical_symmetric: bool = False,
+        **kwargs: Any,
     ) -> EdgeFeature:
-        """Objects per node from the skills; ``start`` gets ``start_objects`` (default: all objects)."""
+        """Objects per node from the skills; ``start`` gets ``start_objects`` (default: all objects);
+        ``canonical_symmetric`` adds the skills' ``object_symmetries`` to ``object_symmetries``."""
+        if canonical_symmetric:
+            kwargs["object_symmetries"] = {**_symmetries_of(skills), **dict(kwargs.get("object_symmetries") or {})}
         objects_by_node = {name: spec.objects for name, spec in skills.items()}
         if start_objects is None:
             start_objects = sorted({o for spec in skills.values() for o in spec.objects})
@@ -287,8 +372,9 @@ class EdgeFeature(FeatureExtractor):
             raise GtnInputError("goal: EdgeFeature needs the goal state, got None")
         goal = _check_state(goal, "goal")
         objects = _objects_of(skill_or_node, self.objects_by_node)
-        cur = torch.stack([state.ee_pose] + [state.object_pose(o) for o in objects])  # (1+n, 7)
-        tgt = torch.stack([goal.ee_pose] + [goal.object_pose(o) for o in objects])
+        sym = self.object_symmetries
+        cur = torch.stack([state.ee_pose] + [object_pose(state, o, sym) for o in objects])  # (1+n, 7)
+        tgt = torch.stack([goal.ee_pose] + [object_pose(goal, o, sym) for o in objects])
         h_tg = self._to_goal(cur, tgt).reshape(-1)
         v_g = self._chain(goal, skill_or_node)
         return torch.cat(
@@ -308,6 +394,7 @@ class EdgeFeature(FeatureExtractor):
             "facts": self.facts.config(),
             "rotation": self.rotation,
             "translation": self.translation,
+            "object_symmetries": dict(self.object_symmetries),
         }
 
 

@@ -28,6 +28,15 @@ from gtn_torch.state import State
 
 LIBRARY_FORMAT_VERSION = 1
 
+# Defaults for learning from the few scripted demos of an application (measured on both MuJoCo apps):
+# the start-pose frame (frame 0) is trusted near its origin only (lever arm 0.3 rad: it no longer pulls
+# the grasp 1-2 cm off the object; assembly grasps land within 1 mm; object frames get none, a lever arm
+# on the bin frame broke the tilted wall picks). A damped LQR reference (retrieval vel_weight=10) gives
+# the demos' peak speeds instead of 4-5x faster ones and helped assembly, but broke the wall picks
+# together with the lever arm, so it is not a default yet.
+START_FRAME_LEVER_ARM_RAD = 0.3
+DEFAULT_RETRIEVAL: dict[str, Any] = {}
+
 
 def _symmetry_rotations(group: str) -> torch.Tensor:
     """(G, 3, 3) the proper rotations of a symmetry group of ``SkillSpec.object_symmetries``."""
@@ -132,7 +141,7 @@ class SkillLibrary:
             raise GtnInputError(f"SkillLibrary: no model for skills {missing}")
         self.specs = dict(specs)
         self.models = {k: models[k] for k in specs}
-        self.retrieval = dict(retrieval or {})
+        self.retrieval = {**DEFAULT_RETRIEVAL, **(retrieval or {})}
         self.fit_times_s: dict[str, float] = {}
 
     @classmethod
@@ -145,6 +154,9 @@ class SkillLibrary:
     ) -> SkillLibrary:
         """Learn every skill of ``specs`` from ``recordings`` (see :func:`skill_demos_from_recordings`).
 
+        ``fit_kwargs`` go to :meth:`TPHSMM.fit` (default ``lever_arm_rad``: START_FRAME_LEVER_ARM_RAD on
+        the start-pose frame, 0 on the others); ``retrieval`` on top of :data:`DEFAULT_RETRIEVAL`.
+
         Raises:
             GtnInputError: a skill without demonstrations, or a branch with too few (names both).
         """
@@ -154,7 +166,8 @@ class SkillLibrary:
             if not demos:
                 raise GtnInputError(f"SkillLibrary.fit: skill {name!r} has no demonstrations")
             t0 = time.perf_counter()
-            models[name] = TPHSMM.fit(demos, spec, **fit_kwargs)
+            lever = [START_FRAME_LEVER_ARM_RAD] + [0.0] * (spec.n_frames - 1)
+            models[name] = TPHSMM.fit(demos, spec, **{"lever_arm_rad": lever, **fit_kwargs})
             times[name] = time.perf_counter() - t0
         library = cls(specs, models, retrieval)
         library.fit_times_s = times

@@ -26,6 +26,7 @@ from gtn_torch.backends.base import ReferenceTrajectory
 from gtn_torch.control.lqr import track_gaussians
 from gtn_torch.errors import GtnInputError
 from gtn_torch.geometry.frames import Frames
+from gtn_torch.geometry.manifold import Quaternion
 from gtn_torch.skills.tp_hsmm import TPHSMM
 from gtn_torch.skills.viterbi import endpoint_log_obs, hsmm_viterbi, left_to_right_chain
 
@@ -58,6 +59,8 @@ def retrieve(
     control_cost: float = 1e-5,
     duration_sigmas: float = 4.0,
     crisp_gripper: bool = True,
+    vel_weight: float = 0.0,
+    rotation_control_cost: float | None = None,
 ) -> Retrieval:
     """Retrieve one execution of ``branch`` of ``model`` in the situation given by ``frames``.
 
@@ -77,6 +80,13 @@ def retrieve(
             where the demos switched), instead of the LQR-smoothed value that lags the switch and passes
             slowly through half-open (a suction cup then grips or releases at an arbitrary moment).
             Only for the robot manifold's last (gripper) coordinate.
+        vel_weight: LQR weight on squared tangent velocities (per s^2 of tangent units); > 0 damps the
+            reference between components (it stops where the demos dwelt instead of rushing between the
+            means).
+        rotation_control_cost: control cost of the orientation coordinates (rad / s^2); default
+            ``control_cost``. The LQR has one scalar control cost, so the orientation coordinates are
+            scaled by ``sqrt(rotation_control_cost / control_cost)`` before tracking (which leaves the
+            tracking cost unchanged and multiplies their control cost by the ratio) and scaled back after.
 
     Returns:
         :class:`Retrieval`.
@@ -111,9 +121,22 @@ def retrieve(
     u_k, J = manifold.log_with_jacobian(start.expand_as(mu), mu)  # (K, d), (K, d, d)
     S_k = J @ Sigma @ J.transpose(-1, -2)
     S_k = 0.5 * (S_k + S_k.transpose(-1, -2))
-    solution = track_gaussians(u_k[components], S_k[components], torch.zeros_like(u_k[0]), model.dt_s, control_cost)
     d = u_k.shape[-1]
-    tangent = solution.x[:, :d]
+    scale = torch.ones(d, dtype=u_k.dtype)
+    if rotation_control_cost is not None:
+        if not (rotation_control_cost > 0 and control_cost > 0):
+            raise GtnInputError(
+                f"rotation_control_cost: expected > 0 (with control_cost > 0), got {rotation_control_cost!r}"
+            )
+        for blk, sl in zip(manifold.blocks, manifold.tangent_slices):
+            if isinstance(blk, Quaternion):
+                scale[sl] = math.sqrt(rotation_control_cost / control_cost)
+    u_s = u_k * scale
+    S_s = S_k * scale[:, None] * scale[None, :]
+    solution = track_gaussians(
+        u_s[components], S_s[components], torch.zeros_like(u_k[0]), model.dt_s, control_cost, vel_weight=vel_weight
+    )
+    tangent = solution.x[:, :d] / scale
     observations = manifold.exp(start.expand(T, -1), tangent)
     if crisp_gripper and manifold.embed_dim == 8 and manifold.tangent_dim == 7:
         observations[:, 7] = (mu[components, 7] > 0.5).to(observations.dtype)

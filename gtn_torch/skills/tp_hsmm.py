@@ -453,7 +453,7 @@ class TPHSMM:
         duration_std_rel: float = 0.1,
         shrinkage: float = 0.5,
         frame_reg: float | Sequence[float] | torch.Tensor | None = None,
-        lever_arm_rad: float = 0.0,
+        lever_arm_rad: float | Sequence[float] = 0.0,
     ) -> TPHSMM:
         """Learn a TP-HSMM with branches from demonstrations (see the module docstring for the method).
 
@@ -487,7 +487,8 @@ class TPHSMM:
                 ``|m_p|`` from a frame whose orientation is uncertain by alpha radians: a frame is
                 trusted near its origin. With two demos that began alike every frame looks equally
                 certain everywhere; this lets the object frame decide near the object and the start
-                frame near the start. 0 (default) disables it.
+                frame near the start. A float (all frames) or P values (one per frame). 0 (default)
+                disables it.
         """
         manifold = robot_pose_manifold() if manifold is None else manifold
         if not isinstance(spec, SkillSpec):
@@ -515,9 +516,15 @@ class TPHSMM:
                 ) from None
             if not torch.isfinite(freg).all() or (freg < 0).any():
                 raise GtnInputError(f"frame_reg: expected finite non-negative variances, got {frame_reg!r}")
-        lever = float(lever_arm_rad)
-        if not (math.isfinite(lever) and lever >= 0):
-            raise GtnInputError(f"lever_arm_rad: expected a finite float >= 0, got {lever_arm_rad!r}")
+        try:
+            lever_p = torch.as_tensor(lever_arm_rad, dtype=torch.float64).expand(spec.n_frames).clone()
+        except (RuntimeError, TypeError, ValueError):
+            raise GtnInputError(
+                f"lever_arm_rad: expected a float or {spec.n_frames} values (one per frame), got {lever_arm_rad!r}"
+            ) from None
+        if not (torch.isfinite(lever_p).all() and (lever_p >= 0).all()):
+            raise GtnInputError(f"lever_arm_rad: expected finite values >= 0, got {lever_arm_rad!r}")
+        lever = float(lever_p.max())
         if lever > 0 and not (
             getattr(manifold.blocks[0], "position", False) and manifold.tangent_slices[0] == slice(0, 3)
         ):
@@ -587,7 +594,7 @@ class TPHSMM:
                 r2 = (mu[..., :3] ** 2).sum(-1)  # (B, K, P) squared distance from the frame origin
                 eye3 = torch.zeros(d, dtype=S.dtype)
                 eye3[:3] = 1.0
-                S = S + (lever * lever) * r2[..., None, None] * torch.diag(eye3)
+                S = S + (lever_p**2 * r2)[..., None, None] * torch.diag(eye3)
             return mu, S + reg_m, U
 
         def e_step(mu, Sigma, U):

@@ -6,6 +6,14 @@ backend's settling switched off, and the state is observed after every chunk; so
 the end-effector pose, gripper, object poses and facts at ``rate_hz``. Everything is reproducible from
 ``seed``: instance ``i`` uses seed ``seed * 100_000 + i`` and the variation of its ``n``-th skill
 execution ``np.random.default_rng([seed, i, n])``.
+
+A human demonstrating kinesthetically starts every demonstration wherever the hand happens to be; a
+scripted expert run on sampled instances starts most executions of a skill from nearly the same pose
+(the home pose, or where the previous skill always ends). Two such demos make the start-pose frame of
+a TP-HSMM as confident as the object frames in every phase, and at a new start pose the frames then
+disagree. So before each *recorded* execution the hand is first moved (unrecorded) to a randomly
+displaced start pose (:class:`StartVariation`, drawn from ``np.random.default_rng([seed, i, n, 1])``),
+and the expert's reference is planned from there.
 """
 
 from __future__ import annotations
@@ -99,6 +107,51 @@ def _resample(reference: ReferenceTrajectory, step: float) -> tuple[np.ndarray, 
     return grid, np.concatenate([pos, q], axis=1), g[idx]
 
 
+@dataclasses.dataclass(frozen=True)
+class StartVariation:
+    """Random displacement of the hand before a recorded demonstration (see the module docstring).
+
+    The hand first rises by ``U(*rise_m)`` (clear of bins and fixtures), then moves sideways by
+    ``U(-xy_m, xy_m)`` per axis and turns about the world vertical by ``U(-yaw_rad, yaw_rad)``; with
+    the gripper closed (an object held) the ranges are scaled by ``held_scale``. Heights are capped
+    at ``z_max_m``.
+
+    Attributes:
+        rise_m: (low, high) upward displacement in metres.
+        xy_m: half-range of the horizontal displacement in metres.
+        yaw_rad: half-range of the turn about the vertical in radians.
+        held_scale: factor on all ranges while the gripper is closed.
+        z_max_m: highest start height in metres.
+        duration_s: seconds for each of the two moves (min-jerk).
+    """
+
+    rise_m: tuple[float, float] = (0.0, 0.14)
+    xy_m: float = 0.07
+    yaw_rad: float = 0.35
+    held_scale: float = 0.5
+    z_max_m: float = 0.56
+    duration_s: float = 1.0
+
+    def reference(self, state: State, rng: np.random.Generator) -> ReferenceTrajectory:
+        """The (unrecorded) move from ``state``'s hand pose to a displaced start pose."""
+        from scipy.spatial.transform import Rotation
+
+        from gtn_torch.backends.mujoco.apps.common import Waypoint, waypoints_to_reference
+
+        ee = state.ee_pose.numpy().astype(np.float64)
+        g = float(state.gripper)
+        k = self.held_scale if g > 0.5 else 1.0
+        rise = k * float(rng.uniform(*self.rise_m))
+        dxy = k * rng.uniform(-self.xy_m, self.xy_m, 2)
+        yaw = k * float(rng.uniform(-self.yaw_rad, self.yaw_rad))
+        z = min(ee[2] + rise, max(self.z_max_m, ee[2]))
+        up = np.concatenate([[ee[0], ee[1], z], ee[3:]])
+        r = Rotation.from_euler("z", yaw) * Rotation.from_quat(ee[3:], scalar_first=True)
+        side = np.concatenate([[ee[0] + dxy[0], ee[1] + dxy[1], z], r.as_quat(scalar_first=True)])
+        wps = [Waypoint(up, self.duration_s, g), Waypoint(side, self.duration_s, g, dwell=0.2)]
+        return waypoints_to_reference(ee, g, wps)
+
+
 @dataclasses.dataclass
 class DemoRunStats:
     """What a demonstration run did: instances used, executions, skill-effect outcomes."""
@@ -121,6 +174,7 @@ def generate_demonstrations(
     backend: Backend | None = None,
     only: Iterable[tuple[str, str]] | None = None,
     stats: DemoRunStats | None = None,
+    start_variation: StartVariation | None = StartVariation(),
 ) -> list[Demonstration]:
     """Record ``demos_per_branch`` successful demonstrations of every (skill, branch) of ``app``.
 
@@ -131,6 +185,8 @@ def generate_demonstrations(
     Args:
         only: restrict to these (skill, branch) pairs.
         stats: filled with counts if given.
+        start_variation: how the hand is displaced before each recorded execution (None: not at all,
+            every demo starts where the previous skill ended).
 
     Returns:
         the demonstrations, grouped by skill and branch in ``app.skill_branches()`` order.
@@ -159,9 +215,21 @@ def generate_demonstrations(
             if decision is None:
                 stats.tasks_solved += 1
                 break
+            record = need.get(decision, 0) > 0
+            if record and start_variation is not None:
+                moved = be.execute(start_variation.reference(state, np.random.default_rng([seed, i, n, 1])))
+                if moved.aborted:
+                    break
+                state = moved.final_state
+                try:
+                    again = app.expert_decision(state, inst.goal)
+                except TaskFailedError:
+                    break
+                if again != decision:  # the move disturbed the scene: no recording from here
+                    break
             rng = np.random.default_rng([seed, i, n])
             ref = app.expert_reference(*decision, state, inst.goal, rng)
-            if need.get(decision, 0) > 0:
+            if record:
                 times, states, outcome = record_execution(be, ref, rate_hz)
             else:
                 outcome = be.execute(ref)
