@@ -38,9 +38,10 @@ def prepare_demonstrations(
 ) -> tuple[list[Demonstration], Path]:
     """Load the application's demonstrations from ``cache_dir``, or record them with the scripted
     demonstrator and save them there first (HDF5; the file name holds application, count and seed)."""
-    from gtn_torch.backends.mujoco.demonstrator import generate_demonstrations
+    from gtn_torch.backends.mujoco.demonstrator import DEMONSTRATOR_VERSION, generate_demonstrations
 
-    path = Path(cache_dir) / f"{app.name}_demos_n{demos_per_branch}_seed{seed}.h5"
+    name = f"{app.name}_demos_v{DEMONSTRATOR_VERSION}_n{demos_per_branch}_seed{seed}.h5"
+    path = Path(cache_dir) / name
     if path.exists():
         return load_demonstrations(path), path
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -30,6 +30,8 @@ from gtn_torch.data.demonstrations import Demonstration
 from gtn_torch.errors import GtnInputError
 from gtn_torch.state import State
 
+#: Bumped whenever the scripted demonstrations change (cached demo files carry it in their name).
+DEMONSTRATOR_VERSION = 2
 
 def _generic(backend: Backend):
     """The MujocoBackend inside a CellBackend (or the backend itself)."""
