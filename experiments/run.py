@@ -28,7 +28,7 @@ from gtn_torch.backends.mujoco.apps import make_application
 from gtn_torch.coordination.coordinator import CoordinatorConfig
 from gtn_torch.loops.figures import branch_selector_regions, plot_inputs_per_block
 from gtn_torch.loops.online import LoopConfig, OnlineLearningLoop
-from gtn_torch.pipeline import SkillExecutor, build_coordinator, prepare_demonstrations, start_states_by_skill
+from gtn_torch.pipeline import SkillExecutor, prepare_demonstrations, start_states_by_skill
 from gtn_torch.skills.library import SkillLibrary
 
 log = logging.getLogger("gtn_torch.run")
@@ -60,16 +60,19 @@ def run(cfg: DictConfig) -> dict:
     branch_feature = instantiate(cfg.features.branch)(skills=app.skills, facts=facts)
     edge_feature = instantiate(cfg.features.edge)(skills=app.skills, facts=facts)
     selector_factory = instantiate(cfg.selector.branch)(library=library)
-    coordinator = build_coordinator(
-        app,
-        demos,
-        execute,
-        instantiate(cfg.operator)(app),
-        branch_feature,
-        edge_feature,
-        selector_factory,
+    # Every method's factory takes these same pieces (see gtn_torch.pipeline's policies).
+    policy = instantiate(cfg.method.policy)(
+        app=app,
+        demos=demos,
+        library=library,
+        backend=backend,
+        executor=execute,
+        operator=instantiate(cfg.operator)(app),
+        branch_feature=branch_feature,
+        edge_feature=edge_feature,
+        branch_selector_factory=selector_factory,
         edge_selector_params=OmegaConf.to_container(cfg.selector.edge_params, resolve=True),
-        config=CoordinatorConfig(**OmegaConf.to_container(cfg.coordinator, resolve=True)),
+        coordinator_config=CoordinatorConfig(**OmegaConf.to_container(cfg.coordinator, resolve=True)),
         journal_dir=out_dir / "journal",
     )
     starts = start_states_by_skill(demos)
@@ -78,26 +81,27 @@ def run(cfg: DictConfig) -> dict:
     loop_cfg["train_seed"] += seed_offset
     loop_cfg["test_seed"] += seed_offset
     loop = OnlineLearningLoop(
-        coordinator,
+        policy,
         app.sample_instance,
         backend,
         cfg.logger.root_dir,
         LoopConfig(**loop_cfg),
         hparams={
             "task": cfg.task.name,
-            "method": cfg.method,
+            "method": cfg.method.name,
             "seed": int(cfg.seed),
             "operator": str(cfg.operator._target_).rsplit(".", 1)[-1],
             "executor": cfg.skills.executor,
         },
         skill_executor=execute,
-        extra_figures=lambda c: {"selectors/branch_regions": branch_selector_regions(c, starts)},
+        extra_figures=(lambda c: {"selectors/branch_regions": branch_selector_regions(c, starts)})
+        if hasattr(policy, "branch_selectors") else None,
     )
     result = loop.run()
     summary = dict(result.summary)
     summary.update(
         task=cfg.task.name,
-        method=cfg.method,
+        method=cfg.method.name,
         seed=int(cfg.seed),
         skill_fit_s=skill_fit_s,
         demos=len(demos),
@@ -108,7 +112,7 @@ def run(cfg: DictConfig) -> dict:
     fig = plot_inputs_per_block(
         {"skill": [b["inputs_network"] for b in blocks], "branch": [b["inputs_branch"] for b in blocks]},
         OmegaConf.to_container(cfg.task.paper_inputs_per_block, resolve=True),
-        title=f"{cfg.task.name} / {cfg.method}: human inputs per 5 executions (paper hatched)",
+        title=f"{cfg.task.name} / {cfg.method.name}: human inputs per 5 executions (paper hatched)",
     )
     fig.savefig(out_dir / "inputs_per_block.png")
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -217,3 +217,59 @@ def replay_operator(application: Application, path: str, fallback: str | None = 
     from gtn_torch.coordination.operators import ReplayOperator, SimulatedOperator
 
     return ReplayOperator(path, fallback=SimulatedOperator(application) if fallback == "simulated" else None)
+
+
+# ------------------------------------------------------------------------------------------ policies
+# Every method is a factory with this one keyword signature (unused arguments ignored), so a method
+# is a config swap: ``method.policy._target_`` names the factory.
+
+
+def gtn_policy(
+    app: Application,
+    demos: Sequence[Demonstration],
+    executor: ExecuteSkill,
+    operator: Operator,
+    branch_feature: FeatureExtractor,
+    edge_feature: FeatureExtractor,
+    branch_selector_factory: Callable[[SkillSpec], Selector],
+    edge_selector_params: Mapping[str, Any] | None = None,
+    coordinator_config: CoordinatorConfig | None = None,
+    journal_dir: str | Path | None = None,
+    **_unused: Any,
+) -> Coordinator:
+    """GTN, FUL and TPH: Alg. 1 with the given features and selectors (see :func:`build_coordinator`)."""
+    return build_coordinator(
+        app,
+        demos,
+        executor,
+        operator,
+        branch_feature,
+        edge_feature,
+        branch_selector_factory,
+        edge_selector_params=edge_selector_params,
+        config=coordinator_config,
+        journal_dir=journal_dir,
+    )
+
+
+def tmp_policy(
+    app: Application,
+    backend: Backend,
+    executor: ExecuteSkill,
+    max_depth: int = 6,
+    time_budget_s: float = 600.0,
+    **_unused: Any,
+):
+    """TMP: search over (skill, branch) sequences with simulated rollouts for every task, no learning."""
+    from gtn_torch.baselines.tmp import TmpPlanner
+
+    return TmpPlanner(app, backend, executor, max_depth=max_depth, time_budget_s=time_budget_s)
+
+
+def manual_policy(app: Application, executor: ExecuteSkill, rules: str | None = None, **_unused: Any):
+    """MAN: hand-written rules (YAML) choose skill and branch; ``rules=None`` takes the shipped file
+    ``gtn_torch/baselines/rules/<application>.yaml``."""
+    from gtn_torch.baselines.manual import ManualPolicy
+
+    path = Path(rules) if rules else Path(__file__).parent / "baselines" / "rules" / f"{app.name}.yaml"
+    return ManualPolicy(path, app, executor)

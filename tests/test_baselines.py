@@ -22,7 +22,7 @@ from gtn_torch.pipeline import SkillExecutor
 from gtn_torch.skills.spec import SkillSpec
 from gtn_torch.state import State
 
-RULES = Path(__file__).resolve().parents[1] / "configs" / "rules"
+RULES = Path(__file__).resolve().parents[1] / "gtn_torch" / "baselines" / "rules"
 IDENT = [1.0, 0.0, 0.0, 0.0]
 
 
@@ -153,7 +153,7 @@ def test_tmp_search_matches_brute_force_on_toy_world(target_cm):
     ex = _toy_executor(be)
     inst = app.sample_instance(target_cm)
     planner = TmpPlanner(app, be, ex, max_depth=4, time_budget_s=60.0)
-    res = planner.run_episode(inst, episode=3)
+    res = planner.run_instance(inst, episode=3)
     truth = _brute_force(app, inst.goal, 4)
     assert res.info["plan_length"] == (None if truth is None else len(truth))
     if truth is None:  # 6 cm needs 5 skills (a second jump aborts); -3 cm passes -2 cm, a dead end
@@ -178,11 +178,11 @@ def test_tmp_budget_and_rollout_cap_on_toy_world():
     app = _ToyApp()
     be = app.make_backend()
     ex = _toy_executor(be)
-    res = TmpPlanner(app, be, ex, max_depth=6, max_rollouts=7).run_episode(app.sample_instance(6))
+    res = TmpPlanner(app, be, ex, max_depth=6, max_rollouts=7).run_instance(app.sample_instance(6))
     s = res.info["searches"][0]
     assert (s["rollouts"], s["budget_exhausted"], res.success, res.plan) == (7, True, False, [])
     # already solved: no search, no step
-    res = TmpPlanner(app, be, ex).run_episode(
+    res = TmpPlanner(app, be, ex).run_instance(
         TaskInstance(_state(0.0, {"painted": True}), _state(0.0, {"painted": True}), 0)
     )
     assert res.success and res.plan == [] and res.info["rollouts"] == 0
@@ -255,7 +255,7 @@ def bin_sorting():
 def _check_tmp_solves(app, be, inst, max_depth, budget):
     expert = _expert_plan(app, be, inst)
     planner = TmpPlanner(app, be, SkillExecutor(be, app, kind="expert"), max_depth=max_depth, time_budget_s=budget)
-    res = planner.run_episode(inst, 0)
+    res = planner.run_instance(inst, 0)
     assert res.success, (res.reason, res.plan, res.info)
     # the plan is as short as the expert's and uses the same skills (a branch may differ where both work)
     assert len(res.plan) == len(expert) == res.info["plan_length"]
@@ -276,11 +276,11 @@ def test_tmp_finds_assembly_plan(assembly):
 def test_tmp_respects_time_budget(bin_sorting):
     app, be = bin_sorting
     inst = _find(app, lambda i: i["case"].startswith("corner") and i["barcode"] == "top")  # 5 skills
-    res = TmpPlanner(app, be, SkillExecutor(be, app, kind="expert"), time_budget_s=1e-3).run_episode(inst)
+    res = TmpPlanner(app, be, SkillExecutor(be, app, kind="expert"), time_budget_s=1e-3).run_instance(inst)
     s = res.info["searches"][0]
     assert not res.success and res.reason == "no_plan" and res.plan == [] and res.steps == []
     assert s["budget_exhausted"] and s["rollouts"] <= 1
-    res = TmpPlanner(app, be, SkillExecutor(be, app, kind="expert"), max_rollouts=3).run_episode(inst)
+    res = TmpPlanner(app, be, SkillExecutor(be, app, kind="expert"), max_rollouts=3).run_instance(inst)
     assert res.info["rollouts"] == 3 and not res.success
 
 
@@ -469,7 +469,7 @@ def test_man_agrees_with_expert_and_solves(name, assembly, bin_sorting):
     assert rep["solved_states"] == 4  # the last visited state of each run
     # physically: the rules alone solve instances (the scripted skills execute them)
     for seed in (20, 21):
-        res = pol.run_episode(app.sample_instance(seed), be, seed)
+        res = pol.run_instance(app.sample_instance(seed), be, seed)
         assert res.success, (res.reason, res.plan, res.info)
         assert app.is_solved(be.observe(), app.sample_instance(seed).goal)
         assert res.network_queries == res.branch_queries == 0
@@ -492,7 +492,7 @@ def test_man_reports_where_rules_fail(assembly):
         State(inst.initial.ee_pose, inst.initial.gripper, objs, inst.initial.facts), inst.goal, inst.seed, inst.info
     )
     pol = ManualPolicy(RULES / "assembly.yaml", app, SkillExecutor(be, app, kind="expert"))
-    res = pol.run_episode(turned, be)
+    res = pol.run_instance(turned, be)
     assert not res.success and res.reason == "no_rule" and res.plan == [("pick", "lying")]
     explain = dict(res.info["no_rule_explain"])
     assert explain["held_lying_top_opening_left"] in ("poses[0].pitch", "poses[0].yaw")
@@ -510,7 +510,7 @@ def test_man_agreement_many_states(name):
     rep_v, rep_o = agreement(pol, app, visited), agreement(pol, app, off)
     print(name, "visited", rep_v, "off-nominal", rep_o)
     assert rep_v["rate"] >= 0.9 and not math.isnan(rep_o["rate"])
-    wins = sum(pol.run_episode(app.sample_instance(s), be, s).success for s in range(100, 120))
+    wins = sum(pol.run_instance(app.sample_instance(s), be, s).success for s in range(100, 120))
     print(name, "MAN solved", wins, "/ 20")
     assert wins >= 16
 

@@ -32,11 +32,11 @@ def make_cfg(tmp_path: Path, cache: Path, overrides: list[str]):
     return cfg
 
 
-@pytest.mark.parametrize("method", ["gtn", "ful", "tph"])
+@pytest.mark.parametrize("method", ["gtn", "ful", "tph", "tmp", "man"])
 @pytest.mark.parametrize("task", ["assembly", "bin_sorting"])
 def test_every_method_is_a_config_swap(tmp_path, task, method):
     cfg = make_cfg(tmp_path, tmp_path, [f"task={task}", f"method={method}"])
-    assert cfg.method == method
+    assert cfg.method.name == method
     feature_target = cfg.features.branch._target_
     selector_target = cfg.selector.branch._target_
     assert feature_target.endswith("full_state") == (method == "ful")

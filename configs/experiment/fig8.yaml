@@ -10,7 +10,7 @@ hydra:
   mode: MULTIRUN
   sweep:
     dir: multirun/fig8
-    subdir: ${task.name}/${method}/seed${seed}
+    subdir: ${task.name}/${method.name}/seed${seed}
   sweeper:
     params:
       task: assembly,bin_sorting

@@ -8,7 +8,7 @@ hydra:
   mode: MULTIRUN
   sweep:
     dir: multirun/sweep_smoke
-    subdir: ${task.name}/${method}/seed${seed}
+    subdir: ${task.name}/${method.name}/seed${seed}
   sweeper:
     params:
       method: gtn,tph

@@ -12,9 +12,9 @@ hydra:
   mode: MULTIRUN
   sweep:
     dir: multirun/table1
-    subdir: ${task.name}/${method}/seed${seed}
+    subdir: ${task.name}/${method.name}/seed${seed}
   sweeper:
     params:
       task: assembly,bin_sorting
-      method: gtn,ful,tph
+      method: gtn,ful,tph,man,tmp
       seed: range(0,10)

@@ -2,4 +2,8 @@
 # FUL: as GTN, but both selectors see the full world-frame state instead of relative frames.
 defaults:
   - override /features: full
-method: ful
+method:
+  name: ful
+  policy:
+    _target_: gtn_torch.pipeline.gtn_policy
+    _partial_: true

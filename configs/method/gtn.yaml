@@ -1,3 +1,7 @@
 # @package _global_
 # GTN: relative-frame features, logistic branch and edge selectors (the paper's method).
-method: gtn
+method:
+  name: gtn
+  policy:
+    _target_: gtn_torch.pipeline.gtn_policy
+    _partial_: true

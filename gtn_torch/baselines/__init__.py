@@ -3,7 +3,7 @@
 * :class:`TmpPlanner` (TMP): per-task breadth-first search over (skill, branch) sequences with
   simulated rollouts from saved simulator states; the plan found is then executed for real.
 * :class:`ManualPolicy` (MAN): hand-written YAML rules (position thresholds, Euler-angle bounds,
-  facts); first match wins. Rule files: ``configs/rules/<application>.yaml``.
+  facts); first match wins. Rule files: ``gtn_torch/baselines/rules/<application>.yaml`` (shipped with the package).
 
 Both report ``network_queries = branch_queries = 0`` (they never ask), the plan, one ``StepRecord``
 per execution with its decision time, and method-specific numbers in ``EpisodeResult.info``.

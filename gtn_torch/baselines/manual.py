@@ -342,16 +342,19 @@ class ManualPolicy:
         r = self.rules.match(state)
         return None if r is None else (r.skill, r.branch)
 
-    def run_episode(self, instance: TaskInstance, backend: Backend, episode: int = 0) -> EpisodeResult:
-        """Lay out ``instance`` on ``backend`` and follow the rules until solved, no rule matches or
-        ``max_steps``.
+    def run_instance(self, instance: TaskInstance, backend: Backend, episode: int = 0) -> EpisodeResult:
+        """Lay out ``instance`` on ``backend``, then :meth:`run_episode`."""
+        return self.run_episode(backend.reset(instance), instance.goal, episode)
+
+    def run_episode(self, initial: State, goal: State, episode: int = 0) -> EpisodeResult:
+        """Follow the rules from the laid-out ``initial`` state until solved, no rule matches or
+        ``max_steps`` (the same interface as the coordinator's).
 
         ``reason``: ``solved``, ``no_rule`` or ``max_steps``. ``info``: ``rules_fired`` (names, in order),
         ``n_rules`` and, for ``no_rule``, ``no_rule_state`` (the state, ``State.to_dict()``) and
         ``no_rule_explain`` (each rule's first failing condition there).
         """
-        state = backend.reset(instance)
-        goal = instance.goal
+        state = initial
         res = EpisodeResult(episode=int(episode), success=False, reason="max_steps", frozen=True, steps=[])
         fired: list[str] = []
         info: dict[str, Any] = {"method": "manual", "n_rules": self.n_rules}

@@ -315,8 +315,13 @@ class TmpPlanner:
         return SearchResult(None, time.perf_counter() - t0, rollouts, depth_reached, False, pruned, expanded)
 
     # ------------------------------------------------------------------------------------- episode
-    def run_episode(self, instance: TaskInstance, episode: int = 0) -> EpisodeResult:
-        """Search a plan for ``instance``, execute it from the restored initial state, report.
+    def run_instance(self, instance: TaskInstance, episode: int = 0) -> EpisodeResult:
+        """Lay out ``instance`` on the backend, then :meth:`run_episode`."""
+        return self.run_episode(self.backend.reset(instance), instance.goal, episode)
+
+    def run_episode(self, initial: State, goal: State, episode: int = 0) -> EpisodeResult:
+        """Search a plan from the laid-out ``initial`` state, execute it from the restored start, report
+        (the same interface as the coordinator's).
 
         ``EpisodeResult.reason``: ``solved``; ``no_plan`` (search exhausted or out of budget);
         ``plan_failed`` (the real execution of the plan did not solve the task). The first step's
@@ -325,8 +330,7 @@ class TmpPlanner:
         ``search_time_s`` (all searches), ``rollouts``, ``solved_in_simulation``, ``plan_length``,
         ``searches`` (one ``SearchResult.to_info()`` per search), ``time_budget_s`` and ``max_depth``.
         """
-        state = self.backend.reset(instance)
-        goal = instance.goal
+        state = initial
         res = EpisodeResult(episode=int(episode), success=False, reason="no_plan", frozen=True, steps=[])
         searches: list[SearchResult] = []
         node, step = START, 0

@@ -57,7 +57,9 @@ class OnlineLearningLoop:
     """Run the learning and test phases of one (task family, method, seed) and log them.
 
     Args:
-        coordinator: the Alg. 1 coordinator (already holds the branch selectors learned from demos).
+        coordinator: the policy: the Alg. 1 coordinator (already holds the branch selectors learned from
+            demos), or any object with ``run_episode(initial, goal, episode) -> EpisodeResult`` (the TMP
+            and MAN baselines; they have no network to draw and nothing to freeze).
         sample_instance: ``seed -> TaskInstance``.
         backend: the robot cell; reset to each instance before the coordinator runs it.
         logdir: TensorBoard root directory.
@@ -97,10 +99,17 @@ class OnlineLearningLoop:
         return self.logger.log_dir
 
     def _draw_network(self, step: int) -> None:
+        if getattr(self.coordinator, "gtn", None) is None:  # a non-learning baseline has no network
+            return
         fig, ax = plt.subplots(figsize=(6, 4.5), dpi=100)
         self.coordinator.gtn.draw(ax)
         self.writer.add_figure("network/figure", fig, global_step=step, close=True)
         self.writer.add_text("network/dot", "```\n" + self.coordinator.gtn.to_dot() + "\n```", global_step=step)
+
+    def _freeze(self, frozen: bool) -> None:
+        config = getattr(self.coordinator, "config", None)
+        if config is not None and hasattr(config, "frozen"):
+            config.frozen = frozen
 
     def _phase(self, name: str) -> None:
         if self.skill_executor is not None:
@@ -115,7 +124,7 @@ class OnlineLearningLoop:
         write_layout(self.writer)
         train: list[EpisodeResult] = []
         test: list[EpisodeResult] = []
-        first = self.coordinator.episodes_run  # > 0 when resumed from a journal
+        first = getattr(self.coordinator, "episodes_run", 0)  # > 0 when resumed from a journal
         t0 = time.perf_counter()
         columns = (
             TextColumn("{task.description}"),
@@ -126,7 +135,7 @@ class OnlineLearningLoop:
         )
         with Progress(*columns, disable=not cfg.progress, transient=False) as progress:
             bar = progress.add_task("learning", total=cfg.n_train, completed=first, info="")
-            self.coordinator.config.frozen = False
+            self._freeze(False)
             self._phase("train")
             for index in range(first, cfg.n_train):
                 result = self._episode(self.sample_instance(cfg.train_seed + index), index)
@@ -141,7 +150,7 @@ class OnlineLearningLoop:
                     f"lowest conf {result.lowest_confidence:.2f}, ok={result.success}",
                 )
             self._draw_network(cfg.n_train)
-            self.coordinator.config.frozen = True
+            self._freeze(True)
             self._phase("test")
             bar = progress.add_task("frozen test", total=cfg.n_test, info="")
             for index in range(cfg.n_test):
@@ -149,7 +158,7 @@ class OnlineLearningLoop:
                 test.append(result)
                 self.fabric.log_dict(episode_metrics(result, "test"), step=index)
                 progress.update(bar, advance=1, info=f"ok={result.success}")
-            self.coordinator.config.frozen = False
+            self._freeze(False)
         summary = self._summary(train, test, time.perf_counter() - t0)
         if self.skill_executor is not None:
             for phase in ("train", "test"):
