@@ -119,3 +119,20 @@ def test_custom_training_script_uses_modules_without_hydra(demo_cache, capsys):
     assert len(results) == 2 and all(r.success for r in results)
     assert results[0].network_queries > 0  # an empty network asks
     assert "digraph" in capsys.readouterr().out
+
+
+def test_main_job_resumes_from_its_journal(tmp_path, demo_cache):
+    """A second run in the same directory continues from the checkpoint + journal of the first."""
+    from gtn_torch.coordination.journal import read_journal
+
+    common = ["task=bin_sorting", "skills.executor=expert", "skills.demos_per_branch=1", "loop.n_test=0",
+              "loop.figure_every=0"]
+    first = main_job.run(make_cfg(tmp_path, demo_cache, [*common, "loop.n_train=2"]))
+    lines_first = read_journal(tmp_path / "journal" / "journal.jsonl")
+    second = main_job.run(make_cfg(tmp_path, demo_cache, [*common, "loop.n_train=4"]))
+    lines_second = read_journal(tmp_path / "journal" / "journal.jsonl")
+    assert lines_second[: len(lines_first)] == lines_first  # nothing taught is lost or rewritten
+    episodes = {r["episode"] for r in lines_second if r.get("kind") == "episode_end"}
+    assert episodes == {0, 1, 2, 3}  # the second run did executions 3 and 4 only
+    assert first["human_inputs"] > 0  # the first run was taught something that had to survive
+    assert second["train_task_success"] == 1.0
