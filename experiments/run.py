@@ -115,8 +115,19 @@ def run(cfg: DictConfig) -> dict:
         title=f"{cfg.task.name} / {cfg.method.name}: human inputs per 5 executions (paper hatched)",
     )
     fig.savefig(out_dir / "inputs_per_block.png")
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
     return summary
+
+
+def json_safe(value):
+    """NaN / inf -> None, so the output is strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [json_safe(v) for v in value]
+    return value
 
 
 def print_summary(summary: dict) -> None:
@@ -149,7 +160,7 @@ def print_summary(summary: dict) -> None:
 def main(cfg: DictConfig) -> float:
     summary = run(cfg)
     print_summary(summary)
-    print(json.dumps({k: v for k, v in summary.items() if k not in ("blocks", "query_reasons")}))
+    print(json.dumps(json_safe({k: v for k, v in summary.items() if k not in ("blocks", "query_reasons")})))
     return float(summary["test_task_success"])
 
 

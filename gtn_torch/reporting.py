@@ -94,7 +94,7 @@ def table_rows(groups: dict[tuple[str, str], list[dict]]) -> list[dict[str, Any]
     for (task, method), runs in groups.items():
         row: dict[str, Any] = {"task": task, "method": method, "seeds": len(runs)}
         for key, _, scale in COLUMNS:
-            m, h, _ = mean_ci([r.get(key, float("nan")) * scale for r in runs])
+            m, h, _ = mean_ci([float("nan") if r.get(key) is None else r[key] * scale for r in runs])
             row[key] = m
             row[f"{key}_ci95"] = h
         rows.append(row)

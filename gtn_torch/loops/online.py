@@ -163,7 +163,7 @@ class OnlineLearningLoop:
         if self.skill_executor is not None:
             for phase in ("train", "test"):
                 summary |= {f"{phase}_{k}": v for k, v in self.skill_executor.summary(phase).items()}
-            summary["solution_ms"] = summary["decision_ms"] + self.skill_executor.summary()["retrieval_ms"]
+            summary["solution_ms"] = summary["decision_ms_mean"] + self.skill_executor.summary()["retrieval_ms"]
         self.fabric.log_dict({"test/task_success": summary["test_task_success"]}, step=cfg.n_train)
         if self.extra_figures is not None:
             for tag, fig in self.extra_figures(self.coordinator).items():
@@ -199,6 +199,8 @@ class OnlineLearningLoop:
             "confident_wrong": sum(r.confident_wrong_skills + r.confident_wrong_branches for r in train + test),
             "corrections": sum(r.skill_corrections + r.branch_corrections for r in train),
             "decision_ms": 1e3 * statistics.median(decisions) if decisions else float("nan"),
+            # a search baseline spends its whole search on a task's first decision: the mean shows it
+            "decision_ms_mean": 1e3 * statistics.fmean(decisions) if decisions else float("nan"),
             "decision_ms_p95": 1e3 * sorted(decisions)[int(0.95 * (len(decisions) - 1))] if decisions else float("nan"),
             "refit_ms": 1e3 * statistics.median(refits) if refits else float("nan"),
             "wall_s": wall_s,
