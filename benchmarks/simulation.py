@@ -63,8 +63,13 @@ def bench_fk(n: int = 1000) -> dict:
             quat *= 1.0 if quat[0] >= 0 else -1.0
             err_p = max(err_p, float(np.linalg.norm(poses[i, :3] - data.site_xpos[sid])))
             err_q = max(err_q, float(np.abs(poses[i, 3:] - quat).max()))
-        out[tool] = {"n": n, "max_pos_error_m": err_p, "max_quat_error": err_q,
-                     f"fk_batch{n}_ms": 1e3 * t_fk, f"jacobian_batch{n}_ms": 1e3 * t_jac}
+        out[tool] = {
+            "n": n,
+            "max_pos_error_m": err_p,
+            "max_quat_error": err_q,
+            f"fk_batch{n}_ms": 1e3 * t_fk,
+            f"jacobian_batch{n}_ms": 1e3 * t_jac,
+        }
     return out
 
 
@@ -83,17 +88,21 @@ def bench_tracking(n_refs: int = 10) -> dict:
             d[2] = -abs(d[2]) * 0.5  # stay above the floor
             axis = rng.normal(size=3)
             axis /= np.linalg.norm(axis)
-            ref = min_jerk_reference(start[:3], start[:3] + d, start[3:], rng.uniform(1.5, 3.0), axis,
-                                     rng.uniform(0.0, 0.6))
+            ref = min_jerk_reference(
+                start[:3], start[:3] + d, start[3:], rng.uniform(1.5, 3.0), axis, rng.uniform(0.0, 0.6)
+            )
             o = b.execute(ref)
             pos_rmse.append(o.tracking_rmse_m)
             rot_rmse.append(np.degrees(o.info["rot_rmse_rad"]))
             max_err.append(o.info["max_error_m"])
-        out[tool] = {"n_refs": n_refs, "pos_rmse_mm_mean": 1e3 * float(np.mean(pos_rmse)),
-                     "pos_rmse_mm_max": 1e3 * float(np.max(pos_rmse)),
-                     "rot_rmse_deg_mean": float(np.mean(rot_rmse)),
-                     "rot_rmse_deg_max": float(np.max(rot_rmse)),
-                     "max_pos_error_mm": 1e3 * float(np.max(max_err))}
+        out[tool] = {
+            "n_refs": n_refs,
+            "pos_rmse_mm_mean": 1e3 * float(np.mean(pos_rmse)),
+            "pos_rmse_mm_max": 1e3 * float(np.max(pos_rmse)),
+            "rot_rmse_deg_mean": float(np.mean(rot_rmse)),
+            "rot_rmse_deg_max": float(np.max(rot_rmse)),
+            "max_pos_error_mm": 1e3 * float(np.max(max_err)),
+        }
     return out
 
 
@@ -113,14 +122,76 @@ def bench_speed(sim_seconds: float = 4.0) -> dict:
         for _ in range(steps):
             mujoco.mj_step(b.model, b.data)
         plain = time.perf_counter() - t0
-        out[tool] = {"timestep_s": b.timestep, "steps": steps,
-                     "steps_per_s_with_controller": steps / wall,
-                     "wall_s_per_sim_s": wall / (steps * b.timestep),
-                     "steps_per_s_plain_mj_step": steps / plain}
+        out[tool] = {
+            "timestep_s": b.timestep,
+            "steps": steps,
+            "steps_per_s_with_controller": steps / wall,
+            "wall_s_per_sim_s": wall / (steps * b.timestep),
+            "steps_per_s_plain_mj_step": steps / plain,
+        }
     return out
 
 
-BENCHMARKS: dict[str, Callable[[], dict]] = {"fk": bench_fk, "tracking": bench_tracking, "speed": bench_speed}
+def bench_applications(n_tasks: int = 10, demos: bool = True) -> dict:
+    """Per application: the expert (rules + scripted skills) on ``n_tasks`` sampled instances — task
+    success, wall seconds per skill execution — and the time to record all demonstrations."""
+    from gtn_torch.backends.application import TaskFailedError
+    from gtn_torch.backends.mujoco.apps import make_application
+    from gtn_torch.backends.mujoco.demonstrator import generate_demonstrations
+
+    out = {}
+    for name in ("assembly", "bin_sorting"):
+        app = make_application(name)
+        backend = app.make_backend()
+        exec_s, solved = [], 0
+        for seed in range(5000, 5000 + n_tasks):
+            inst = app.sample_instance(seed)
+            state = backend.reset(inst)
+            for _ in range(12):
+                try:
+                    decision = app.expert_decision(state, inst.goal)
+                except TaskFailedError:
+                    break
+                if decision is None:
+                    break
+                t0 = time.perf_counter()
+                state = backend.execute(app.expert_reference(*decision, state, inst.goal)).final_state
+                exec_s.append(time.perf_counter() - t0)
+            solved += app.is_solved(state, inst.goal)
+        entry = {
+            "expert_task_success": solved / n_tasks,
+            "skill_exec_s_median": float(np.median(exec_s)),
+            "skill_executions": len(exec_s),
+        }
+        if demos:
+            t0 = time.perf_counter()
+            recorded = generate_demonstrations(app, seed=0, demos_per_branch=2)
+            entry |= {"demo_gen_s": time.perf_counter() - t0, "demos": len(recorded)}
+        out[name] = entry
+    return out
+
+
+BENCHMARKS: dict[str, Callable[[], dict]] = {
+    "fk": bench_fk,
+    "tracking": bench_tracking,
+    "speed": bench_speed,
+    "applications": bench_applications,
+}
+
+
+def headline(results: dict) -> dict:
+    """The figures the issue asks for, flat (last line of the output)."""
+    out = {}
+    if "speed" in results:
+        out["steps_per_s"] = min(v["steps_per_s_with_controller"] for v in results["speed"].values())
+    if "tracking" in results:
+        out["tracking_rmse_mm"] = max(v.get("pos_rmse_mm_mean", float("nan")) for v in results["tracking"].values())
+    if "applications" in results:
+        apps = results["applications"]
+        out["skill_exec_s"] = float(np.median([a["skill_exec_s_median"] for a in apps.values()]))
+        out["demo_gen_s"] = {k: a.get("demo_gen_s") for k, a in apps.items()}
+        out["expert_task_success"] = {k: a["expert_task_success"] for k, a in apps.items()}
+    return out
 
 
 def main() -> None:
@@ -132,6 +203,7 @@ def main() -> None:
     results = {name: BENCHMARKS[name]() for name in names}
     text = json.dumps(results, indent=2)
     print(text)
+    print(json.dumps(headline(results)))
     if args.out:
         with open(args.out, "w") as f:
             f.write(text + "\n")
