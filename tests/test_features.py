@@ -263,3 +263,48 @@ def test_symmetric_object_features_ignore_the_symmetry():
         torch.testing.assert_close(again(turned, "pick", goal), ex(turned, "pick", goal))
     with pytest.raises(GtnInputError, match="object_symmetries"):
         RelativeFrameChain(skills, object_symmetries={"cap": "sphere"})
+
+
+def test_chain_in_next_fold_against_homogeneous_matrices():
+    """chain_translation="in_next" and fold vs brute force T_j^{-1} T_i (scipy) and numpy abs."""
+    rng = np.random.default_rng(11)
+    s = rand_state(rng)
+    chain = RelativeFrameChain(SKILLS, facts=FACTS, chain_translation="in_next", fold=True)
+    v = chain(s, "attach")
+    assert v.shape == (chain.dim("attach"),) == (2 * 7 + 2 * 6 + 5,)
+    frames = [s.ee_pose.tolist(), s.objects["cap"].tolist(), s.objects["peg"].tolist()]
+    for k in range(2):
+        pi, pj = frames[k], frames[k + 1]
+        t_in_next = (np.linalg.inv(matrix(pj)) @ matrix(pi))[:3, 3]  # frame i's origin in frame j
+        rot = ref_relative(pi, pj)[3:]  # rotation unchanged: q_i^* q_j, w >= 0
+        np.testing.assert_allclose(v[7 * k : 7 * k + 3].numpy(), t_in_next, atol=1e-12)
+        np.testing.assert_allclose(v[7 * k + 3 : 7 * k + 7].numpy(), rot, atol=1e-10)
+        fold = v[14 + 6 * k : 20 + 6 * k].numpy()
+        np.testing.assert_allclose(fold, np.abs(np.concatenate([t_in_next, rot[1:]])), atol=1e-10)
+    assert v[26:].tolist() == [1.0, 0.0, 1.0, 0.0, 0.25]
+    # the default is the paper's chain
+    paper = RelativeFrameChain(SKILLS, facts=FACTS)(s, "attach")
+    np.testing.assert_allclose(paper[:7].numpy(), ref_relative(frames[0], frames[1]), atol=1e-10)
+
+
+def test_edge_feature_current_positions_and_fold():
+    rng = np.random.default_rng(12)
+    s, g = rand_state(rng), rand_state(rng)
+    base = EdgeFeature.for_skills(SKILLS, facts=FACTS)
+    edge = EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, current_positions=True)
+    h, h0 = edge(s, "attach", g), base(s, "attach", g)
+    assert h.shape == (edge.dim("attach"),)
+    n = 3  # ee, cap, peg
+    torch.testing.assert_close(h[: 7 * n], h0[: 7 * n])  # h_tG unchanged
+    blocks = h0[: 7 * n].reshape(n, 7).numpy()
+    np.testing.assert_allclose(
+        h[7 * n : 13 * n].reshape(n, 6).numpy(), np.abs(np.concatenate([blocks[:, :3], blocks[:, 4:]], 1))
+    )
+    frames = [s.ee_pose.tolist(), s.objects["cap"].tolist(), s.objects["peg"].tolist()]
+    ref = [(np.linalg.inv(matrix(frames[j])) @ matrix(frames[i]))[:3, 3] for j in range(n) for i in range(n) if i != j]
+    ref = np.concatenate(ref)
+    np.testing.assert_allclose(h[-2 * ref.size :].numpy(), np.concatenate([ref, np.abs(ref)]), atol=1e-12)
+    again = extractor_from_config(edge.config())
+    torch.testing.assert_close(again(s, "attach", g), h)
+    with pytest.raises(GtnInputError, match="chain_translation"):
+        RelativeFrameChain(SKILLS, chain_translation="sideways")

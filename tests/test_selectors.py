@@ -161,3 +161,21 @@ def test_gaussian_precondition_selector():
         sel.predict_proba(torch.zeros(3))
     with pytest.raises(GtnInputError, match="loglik_fn"):
         GaussianPreconditionSelector(["l"], None)
+
+
+def test_per_class_novelty_is_min_over_that_class():
+    X, y, Xq = make_data(6, 20, 3, 3)
+    sel = LogisticSelector(novelty_floor=0.1, novelty_per_class=True).fit(X, y)
+    scale = np.maximum(X.std(0), 0.1)
+    labels = np.array(y)
+    for xq in Xq:
+        for c in sel.classes:
+            rows = X[labels == c]
+            ref = np.min(np.max(np.abs(xq - rows) / scale, axis=1))
+            assert sel.novelty(torch.tensor(xq), c) == pytest.approx(ref, rel=1e-12)
+        assert sel.novelty(torch.tensor(xq)) == pytest.approx(
+            np.min(np.max(np.abs(xq - X) / scale, axis=1)), rel=1e-12
+        )
+    assert sel.novelty(torch.tensor(Xq[0]), "never_seen") == float("inf")
+    again = selector_from_state(json.loads(json.dumps(sel.state_dict())))
+    assert again.novelty_per_class is True

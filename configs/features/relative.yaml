@@ -6,9 +6,16 @@ branch:
   _partial_: true
   rotation: quat          # quat (3+4 per transform, w >= 0) | logmap (3+3)
   canonical_symmetric: true
+  # beyond the paper, off by default (see gtn_torch/features/extractors.py): in_next = frame i in
+  # frame j (box inside the bin); fold appends |translation| and |rotation vector part|
+  chain_translation: in_prev
+  fold: false
 edge:
   _target_: gtn_torch.features.factories.edge_feature
   _partial_: true
   rotation: quat
   translation: world
   canonical_symmetric: true
+  chain_translation: in_prev
+  fold: false
+  current_positions: false   # append every frame's position in every other frame (current state)

@@ -278,7 +278,9 @@ class Coordinator:
         if sel.n_samples < self.config.min_samples:
             return "few_samples", math.nan
         if self.config.novelty_threshold is not None:
-            nov = sel.novelty(x)
+            # per-class novelty (Selector.novelty_per_class) measures to the class about to be chosen
+            best = max(probs, key=lambda k: probs[k])
+            nov = sel.novelty(x, best) if getattr(sel, "novelty_per_class", False) else sel.novelty(x)
             if nov > self.config.novelty_threshold:
                 return "novel", nov
             return "confident", nov

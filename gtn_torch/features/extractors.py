@@ -23,6 +23,20 @@ relative frame built from its recorded orientation mixes them: a box lying on an
 canonical equivalent (:func:`gtn_torch.skills.library.canonical_symmetric_pose`, the same
 canonicalisation as the skill models) before any relative transform is taken. Facts (e.g. which face
 the barcode is on) still carry what the orientation told.
+
+Beyond the paper, switchable (defaults reproduce the paper's features):
+
+* ``chain_translation="in_next"``: a chain transform's translation is the position of frame ``i`` in
+  frame ``j`` (``R_j^T (p_i - p_j)``, e.g. the box inside the bin) instead of ``j`` in ``i``. Both are
+  the same relative transform; the second keeps the later frame (typically a fixture) as the reference,
+  so a yaw of the moving object does not rotate the coordinates that say where it sits.
+* ``fold=True``: every relative transform also contributes the absolute values of its translation and
+  of its rotation's vector part (:func:`fold_transform`). A linear classifier then sees mirror-symmetric
+  conditions ("near either wall", "tilted either way", "centre" = small ``|x|`` and ``|y|``) as
+  half-spaces; logistic regression stays the learner.
+* ``EdgeFeature(current_positions=True)``: ``h`` also holds the position of every frame of the node in
+  every other one in the current state (:func:`pairwise_positions`, optionally folded), so a node with
+  many objects (``start``) sees e.g. where the box sits inside the bin, not only where it must go.
 """
 
 from __future__ import annotations
@@ -81,6 +95,62 @@ def relative_pose(pose_i: torch.Tensor, pose_j: torch.Tensor, rotation: str = "q
 
 def rotation_dim(rotation: str) -> int:
     return 4 if _check_rotation(rotation) == "quat" else 3
+
+
+CHAIN_TRANSLATIONS = ("in_prev", "in_next")
+
+
+def _check_chain_translation(value: str) -> str:
+    if value not in CHAIN_TRANSLATIONS:
+        raise GtnInputError(f"chain_translation: expected one of {CHAIN_TRANSLATIONS}, got {value!r}")
+    return value
+
+
+def chain_transform(
+    pose_i: torch.Tensor, pose_j: torch.Tensor, rotation: str = "quat", translation: str = "in_prev"
+) -> torch.Tensor:
+    """:func:`relative_pose` with the translation in frame ``i`` (``"in_prev"``, the paper) or the
+    position of frame ``i`` in frame ``j`` (``"in_next"``: ``R_j^T (p_i - p_j)``).
+
+    Args:
+        pose_i, pose_j: (..., 7) world poses.
+    Returns:
+        (..., 3 + rot) translation then the rotation ``q_i^* ⊗ q_j`` (encoded as ``rotation``).
+    """
+    out = relative_pose(pose_i, pose_j, rotation)
+    if _check_chain_translation(translation) == "in_prev":
+        return out
+    b = quaternion_apply(quaternion_invert(pose_j[..., 3:]), pose_i[..., :3] - pose_j[..., :3])
+    return torch.cat([b, out[..., 3:]], dim=-1)
+
+
+def fold_transform(t: torch.Tensor, rotation: str = "quat") -> torch.Tensor:
+    """(..., 6) ``[|translation|, |rotation vector part|]`` of encoded transforms ``t: (..., 3 + rot)``.
+
+    For ``"quat"`` the vector part is ``(qx, qy, qz)`` (after ``w >= 0``), for ``"logmap"`` the rotation
+    vector itself; elementwise absolute values (the mirror images of a transform fold onto one point).
+    """
+    vec = t[..., 4:] if rotation_dim(rotation) == 4 else t[..., 3:]
+    return torch.cat([t[..., :3].abs(), vec.abs()], dim=-1)
+
+
+def pairwise_positions(poses: torch.Tensor, fold: bool = False) -> torch.Tensor:
+    """Position of every frame in every other frame: ``R_j^T (p_i - p_j)`` for ordered ``i != j``.
+
+    Args:
+        poses: (P, 7) world poses.
+        fold: also append the absolute values.
+    Returns:
+        (P (P - 1) * 3,) or twice that with ``fold``; pairs in row-major ``(j, i)`` order.
+    """
+    P = poses.shape[0]
+    if P < 2:
+        return torch.zeros(0, dtype=poses.dtype)
+    j, i = torch.meshgrid(torch.arange(P), torch.arange(P), indexing="ij")
+    keep = (i != j).reshape(-1)
+    i, j = i.reshape(-1)[keep], j.reshape(-1)[keep]
+    b = quaternion_apply(quaternion_invert(poses[j, 3:]), poses[i, :3] - poses[j, :3]).reshape(-1)
+    return torch.cat([b, b.abs()]) if fold else b
 
 
 class FactEncoder:
@@ -243,6 +313,9 @@ class RelativeFrameChain(FeatureExtractor):
         object_symmetries: object -> symmetry group; those poses are canonicalised first (module
             docstring). Default: none (the paper).
         canonical_symmetric: also collect ``object_symmetries`` from ``skills``.
+        chain_translation: ``"in_prev"`` (the paper: frame ``j`` in frame ``i``) or ``"in_next"``
+            (frame ``i`` in frame ``j``); see the module docstring.
+        fold: append :func:`fold_transform` of every transform (6 numbers each) after the chain.
     """
 
     name = "relative_frame_chain"
@@ -256,11 +329,15 @@ class RelativeFrameChain(FeatureExtractor):
         objects_by_node: Mapping[str, Sequence[str]] | None = None,
         object_symmetries: Mapping[str, str] | None = None,
         canonical_symmetric: bool = False,
+        chain_translation: str = "in_prev",
+        fold: bool = False,
     ) -> None:
         self.object_symmetries = _check_symmetries(object_symmetries)
         if canonical_symmetric:
             self.object_symmetries = {**_symmetries_of(skills or {}), **self.object_symmetries}
         self.rotation = _check_rotation(rotation)
+        self.chain_translation = _check_chain_translation(chain_translation)
+        self.fold = bool(fold)
         self.facts = FactEncoder(facts)
         self.include_gripper = bool(include_gripper)
         self.objects_by_node: dict[str, tuple[str, ...]] = {
@@ -269,12 +346,19 @@ class RelativeFrameChain(FeatureExtractor):
         self.objects_by_node.update({k: tuple(v) for k, v in (objects_by_node or {}).items()})
 
     def chain(self, state: State, objects: Sequence[str]) -> torch.Tensor:
-        """(len(objects) * (3 + rot),) chain of relative transforms between consecutive frames."""
+        """(len(objects) * (3 + rot),) chain of relative transforms between consecutive frames,
+        followed by their folds (``len(objects) * 6``) when ``fold``."""
         frames = [state.ee_pose] + [object_pose(state, o, self.object_symmetries) for o in objects]
         if len(frames) < 2:
             return torch.zeros(0, dtype=torch.float64)
         poses = torch.stack(frames)  # (P+1, 7)
-        return relative_pose(poses[:-1], poses[1:], self.rotation).reshape(-1)
+        t = chain_transform(poses[:-1], poses[1:], self.rotation, self.chain_translation)  # (P, 3 + rot)
+        if self.fold:
+            return torch.cat([t.reshape(-1), fold_transform(t, self.rotation).reshape(-1)])
+        return t.reshape(-1)
+
+    def chain_dim(self, n_objects: int) -> int:
+        return n_objects * (3 + rotation_dim(self.rotation) + (6 if self.fold else 0))
 
     def __call__(
         self, state: State, skill_or_node: SkillSpec | str, goal: State | None = None
@@ -288,7 +372,7 @@ class RelativeFrameChain(FeatureExtractor):
 
     def dim(self, skill_or_node: SkillSpec | str) -> int:
         n = len(_objects_of(skill_or_node, self.objects_by_node))
-        return n * (3 + rotation_dim(self.rotation)) + int(self.include_gripper) + self.facts.dim
+        return self.chain_dim(n) + int(self.include_gripper) + self.facts.dim
 
     def config(self) -> dict:
         return {
@@ -298,6 +382,8 @@ class RelativeFrameChain(FeatureExtractor):
             "include_gripper": self.include_gripper,
             "objects_by_node": {k: list(v) for k, v in self.objects_by_node.items()},
             "object_symmetries": dict(self.object_symmetries),
+            "chain_translation": self.chain_translation,
+            "fold": self.fold,
         }
 
 
@@ -314,6 +400,10 @@ class EdgeFeature(FeatureExtractor):
     Virtual nodes (``"start"``) need their objects in ``objects_by_node`` (typically all objects).
     Objects in ``object_symmetries`` are canonicalised first, in the state and in the goal (module
     docstring).
+
+    Options beyond the paper (module docstring): ``chain_translation`` and ``fold`` apply to ``v_G``
+    (and ``fold`` to ``h_tG``'s transforms too); ``current_positions`` appends
+    :func:`pairwise_positions` of the current robot and node objects (folded with ``fold``).
     """
 
     name = "edge_feature"
@@ -325,6 +415,9 @@ class EdgeFeature(FeatureExtractor):
         rotation: str = "quat",
         translation: str = "world",
         object_symmetries: Mapping[str, str] | None = None,
+        chain_translation: str = "in_prev",
+        fold: bool = False,
+        current_positions: bool = False,
     ) -> None:
         self.object_symmetries = _check_symmetries(object_symmetries)
         if translation not in ("world", "body"):
@@ -333,12 +426,17 @@ class EdgeFeature(FeatureExtractor):
         self.rotation = _check_rotation(rotation)
         self.objects_by_node = {str(k): tuple(v) for k, v in objects_by_node.items()}
         self.facts = FactEncoder(facts)
+        self.fold = bool(fold)
+        self.current_positions = bool(current_positions)
         self._chain = RelativeFrameChain(
             facts=facts,
             rotation=rotation,
             objects_by_node=self.objects_by_node,
             object_symmetries=self.object_symmetries,
+            chain_translation=chain_translation,
+            fold=fold,
         )
+        self.chain_translation = self._chain.chain_translation
 
     @classmethod
     def for_skills(
@@ -375,17 +473,21 @@ class EdgeFeature(FeatureExtractor):
         sym = self.object_symmetries
         cur = torch.stack([state.ee_pose] + [object_pose(state, o, sym) for o in objects])  # (1+n, 7)
         tgt = torch.stack([goal.ee_pose] + [object_pose(goal, o, sym) for o in objects])
-        h_tg = self._to_goal(cur, tgt).reshape(-1)
-        v_g = self._chain(goal, skill_or_node)
-        return torch.cat(
-            [h_tg, torch.tensor([state.gripper], dtype=torch.float64), self.facts(state.facts), v_g]
-        )
+        to_goal = self._to_goal(cur, tgt)  # (1+n, 3 + rot)
+        parts = [to_goal.reshape(-1)]
+        if self.fold:
+            parts.append(fold_transform(to_goal, self.rotation).reshape(-1))
+        parts += [torch.tensor([state.gripper], dtype=torch.float64), self.facts(state.facts)]
+        parts.append(self._chain(goal, skill_or_node))
+        if self.current_positions:
+            parts.append(pairwise_positions(cur, self.fold))
+        return torch.cat(parts)
 
     def dim(self, skill_or_node: SkillSpec | str) -> int:
         n = len(_objects_of(skill_or_node, self.objects_by_node))
-        return (
-            (n + 1) * (3 + rotation_dim(self.rotation)) + 1 + self.facts.dim + self._chain.dim(skill_or_node)
-        )
+        per = 3 + rotation_dim(self.rotation) + (6 if self.fold else 0)
+        pairs = (n + 1) * n * 3 * (2 if self.fold else 1) if self.current_positions else 0
+        return (n + 1) * per + 1 + self.facts.dim + self._chain.dim(skill_or_node) + pairs
 
     def config(self) -> dict:
         return {
@@ -395,6 +497,9 @@ class EdgeFeature(FeatureExtractor):
             "rotation": self.rotation,
             "translation": self.translation,
             "object_symmetries": dict(self.object_symmetries),
+            "chain_translation": self.chain_translation,
+            "fold": self.fold,
+            "current_positions": self.current_positions,
         }
 
 

@@ -39,15 +39,22 @@ class Selector(abc.ABC):
         classes: initial class names (more are added by ``add_sample`` / ``add_class``).
         novelty_floor: lower bound on the per-dimension scale used by :meth:`novelty` (feature units;
             with few samples the empirical spread is ~0 and every new point would look novel).
+        novelty_per_class: measure :meth:`novelty` to the training features of the class about to be
+            chosen (when given) instead of to all of them: a combination of fact values never seen with
+            that answer (e.g. "lying" and "ok" when only "standing and ok" led to it) is novel even
+            though each value was seen with some other answer. Default False (the previous behaviour).
     """
 
     needs_state: bool = False  # True: predict_proba / add_sample take a State instead of a feature
 
-    def __init__(self, classes: Iterable[str] = (), novelty_floor: float = 0.05) -> None:
+    def __init__(
+        self, classes: Iterable[str] = (), novelty_floor: float = 0.05, novelty_per_class: bool = False
+    ) -> None:
         self.classes: list[str] = []
         for c in classes:
             self.add_class(c)
         self.novelty_floor = float(novelty_floor)
+        self.novelty_per_class = bool(novelty_per_class)
         self._X: list[torch.Tensor] = []
         self._y: list[str] = []
         self.dim: int | None = None
@@ -132,13 +139,15 @@ class Selector(abc.ABC):
             return {}
         return dict(zip(self.classes, self.predict_proba(x).tolist()))
 
-    def novelty(self, x: Any) -> float:
+    def novelty(self, x: Any, label: str | None = None) -> float:
         """Distance of ``x`` to the nearest training feature, in per-dimension scale units.
 
-        ``min_m max_j |x_j - x_mj| / s_j`` with ``s_j = max(std_j, novelty_floor)`` (a diagonal,
-        Chebyshev form of a Mahalanobis distance: with few samples a full covariance is singular,
-        and a root-mean over many dimensions would dilute one coordinate far outside the data);
-        ``inf`` without data; 0 for a 0-dimensional feature.
+        ``min_m max_j |x_j - x_mj| / s_j`` with ``s_j = max(std_j, novelty_floor)`` over all training
+        features (a diagonal, Chebyshev form of a Mahalanobis distance: with few samples a full
+        covariance is singular, and a root-mean over many dimensions would dilute one coordinate far
+        outside the data); ``inf`` without data; 0 for a 0-dimensional feature. With
+        ``novelty_per_class`` and a ``label``, the minimum runs over that class's samples only (the
+        scale still over all samples); ``inf`` if the class has none.
         """
         if not self._X:
             return math.inf
@@ -147,6 +156,11 @@ class Selector(abc.ABC):
             return 0.0 if self._X else math.inf
         X = self.X
         scale = X.std(dim=0, unbiased=False).clamp_min(self.novelty_floor)
+        if self.novelty_per_class and label is not None:
+            rows = [m for m, y in enumerate(self._y) if y == label]
+            if not rows:
+                return math.inf
+            X = X[rows]
         d = ((x - X) / scale).abs().amax(dim=1)
         return float(d.min())
 

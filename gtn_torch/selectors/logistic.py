@@ -31,7 +31,7 @@ class LogisticSelector(Selector):
         l2: ridge weight ``lambda`` on the weights (sklearn ``C = 1 / l2``), > 0.
         min_std: floor on the standardisation scale (feature units), > 0.
         max_iter, tol: Newton iterations and the gradient tolerance (max abs).
-        novelty_floor: see :class:`Selector`.
+        novelty_floor, novelty_per_class: see :class:`Selector`.
     """
 
     def __init__(
@@ -42,8 +42,9 @@ class LogisticSelector(Selector):
         max_iter: int = 100,
         tol: float = 1e-10,
         novelty_floor: float = 0.05,
+        novelty_per_class: bool = False,
     ) -> None:
-        super().__init__(classes, novelty_floor=novelty_floor)
+        super().__init__(classes, novelty_floor=novelty_floor, novelty_per_class=novelty_per_class)
         if not l2 > 0:
             raise GtnInputError(f"l2: expected > 0, got {l2}")
         if not min_std > 0:
@@ -65,6 +66,7 @@ class LogisticSelector(Selector):
             "max_iter": self.max_iter,
             "tol": self.tol,
             "novelty_floor": self.novelty_floor,
+            "novelty_per_class": self.novelty_per_class,
         }
 
     def _refit(self) -> None:
