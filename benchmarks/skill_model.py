@@ -72,7 +72,7 @@ def fit_profile(ds) -> dict:
         "n_iter": n_iter,
         "e_step_ms": round(e, 2),
         "m_step_ms": round(m, 2),
-        "segment_posterior_ms": round(cum("segment_posterior"), 2),
+        "segment_posterior_ms": round(cum("segment_posterior") + cum("_segment_posterior_kt"), 2),
         "validate_demos_ms": round(cum("validate_demos"), 2),
         "setup_and_rest_ms": round(total - e - m, 2),
         "per_iter_ms": round((e + m) / max(n_iter, 1), 3),

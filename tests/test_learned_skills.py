@@ -90,3 +90,82 @@ def test_symmetric_frames_are_canonical():
         c = canonical_symmetric_pose(poses, group)
         assert torch.allclose(c, c[:1].expand_as(c), atol=1e-9)
         assert torch.allclose(c[0, 3:].abs(), q.abs(), atol=1e-9)  # the pose nearest the world axes
+
+
+class _Recording:
+    """A recorded demo as SkillLibrary.fit reads it (skill, branch, times, states(), goal)."""
+
+    def __init__(self, skill, branch, times, states):
+        self.skill, self.branch, self.times, self._states, self.goal = skill, branch, times, states, None
+
+    def states(self):
+        return self._states
+
+
+def _place_recordings(grasps, starts, target, n=40):
+    """Carry a box (held at translation offset ``grasp`` from the hand, tool pointing down) so that the
+    *box* ends at ``target``, then release: the hand's end differs with the grasp."""
+    from gtn_torch.state import State
+
+    q = torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64)  # tool down
+    fixture = torch.tensor([*target[:2], 0.0, 1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
+    recs = []
+    for g, p0 in zip(grasps, starts):
+        g = torch.as_tensor(g, dtype=torch.float64)
+        p0 = torch.as_tensor(p0, dtype=torch.float64)
+        from gtn_torch.geometry.quaternion import quat_apply
+
+        ee_end = torch.as_tensor(target, dtype=torch.float64) - quat_apply(q, g)
+        states = []
+        for k in range(n):
+            s = min(1.0, k / (n - 10))
+            s = 3 * s**2 - 2 * s**3
+            ee = torch.cat([p0 + s * (ee_end - p0), q])
+            box = torch.cat([ee[:3] + quat_apply(q, g), q])
+            states.append(State(ee_pose=ee, gripper=1.0 if k < n - 5 else 0.0, objects={"box": box, "fixture": fixture}))
+        recs.append(_Recording("place", "default", [0.04 * k for k in range(n)], states))
+    return recs
+
+
+def test_held_object_is_modelled_as_the_carried_point(tmp_path, monkeypatch):
+    """Demos that put a held box at one place with different grasps: the library models the box (carried
+    point), so from a new grasp the retrieved hand puts the box there (a hand-pose model reproduces the
+    demos' mean grasp and misses by the grasp difference); the choice survives save / load."""
+    import gtn_torch.skills.library as library
+    from gtn_torch.geometry.quaternion import quat_apply
+    from gtn_torch.skills.spec import SkillSpec
+
+    torch.set_num_threads(1)
+    spec = SkillSpec("place", ("box", "fixture"), ("default",), 5)
+    target = [0.40, 0.30, 0.08]
+    recs = _place_recordings(
+        [[0.0, 0.0, 0.03], [0.015, -0.01, 0.03], [-0.01, 0.015, 0.03]],
+        [[0.55, 0.0, 0.30], [0.60, -0.05, 0.25], [0.50, 0.04, 0.28]],
+        target,
+    )
+    new = _place_recordings([[0.025, 0.02, 0.03]], [[0.57, 0.03, 0.27]], target)[0].states()[0]
+    g_new = torch.tensor([0.025, 0.02, 0.03], dtype=torch.float64)
+
+    def box_error(lib):
+        ref = lib.reference("place", "default", new)
+        i = int(torch.nonzero(ref.gripper < 0.5)[0])  # the release
+        box = ref.poses[i, :3] + quat_apply(ref.poses[i, 3:], g_new)
+        return float((box - torch.tensor(target, dtype=torch.float64)).norm())
+
+    lib = SkillLibrary.fit({"place": spec}, recs)
+    assert lib.held_objects == {"place": "box"}
+    assert library.frame_lever_arms(lib_demos := library.skill_demos_from_recordings(recs, spec)) == [
+        library.START_FRAME_LEVER_ARM_RAD, library.START_FRAME_LEVER_ARM_RAD, 0.0
+    ], lib_demos
+    err = box_error(lib)
+    monkeypatch.setattr(library, "MODEL_HELD_OBJECT", False)
+    plain = SkillLibrary.fit({"place": spec}, recs)
+    assert plain.held_objects == {"place": None}
+    err_plain = box_error(plain)
+    print('errors', err, err_plain)
+    assert err < 0.004, (err, err_plain)
+    assert err_plain > 0.01, (err, err_plain)  # the grasp differs by ~2.5 cm from the demos' mean
+    lib.save(tmp_path)
+    loaded = SkillLibrary.load(tmp_path)
+    assert loaded.held_objects == {"place": "box"}
+    assert torch.allclose(loaded.reference("place", "default", new).poses, lib.reference("place", "default", new).poses)

@@ -191,3 +191,33 @@ def test_bad_inputs():
         hsmm_viterbi(bad, li, lt, ld)
     with pytest.raises(GtnInputError, match="log_final"):
         hsmm_viterbi(torch.zeros(T, K), li, lt, ld, torch.zeros(2))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_left_to_right_fast_path_equals_general_recursion(seed):
+    """A left-to-right chain takes the vectorised path; one negligible but finite extra transition
+    (K-1 -> 0 at -1e300) makes the same problem take the general step-by-step loop."""
+    from gtn_torch.skills import viterbi
+
+    gen = torch.Generator().manual_seed(seed)
+    K, T, d_max, nb = 5, 40, 15, 3
+    log_init, log_trans, log_final = left_to_right_chain(K)
+    log_trans = log_trans.clone()
+    log_trans[torch.arange(K - 1), torch.arange(1, K)] = -torch.rand(K - 1, generator=gen, dtype=torch.float64)
+    log_dur = torch.log_softmax(torch.randn(nb, K, d_max, generator=gen, dtype=torch.float64), -1)
+    log_obs = torch.randn(nb, T, K, generator=gen, dtype=torch.float64)
+    log_obs[0, 3:6, 2] = -math.inf  # -inf observations exercise the duration mask
+    if seed % 2:
+        log_obs = endpoint_log_obs(T, log_obs[:, 0], log_obs[:, -1])
+    general = log_trans.clone()
+    general[K - 1, 0] = -1e300
+    assert viterbi._is_left_to_right(log_init[None], log_trans.clone().fill_diagonal_(-math.inf)[None])
+    assert not viterbi._is_left_to_right(log_init[None], general.clone().fill_diagonal_(-math.inf)[None])
+    s_fast, lp_fast = hsmm_viterbi(log_obs, log_init, log_trans, log_dur, log_final)
+    s_gen, lp_gen = hsmm_viterbi(log_obs, log_init, general, log_dur, log_final)
+    assert torch.equal(s_fast, s_gen)
+    assert torch.equal(lp_fast, lp_gen)
+    for b in range(nb):
+        assert float(lp_fast[b]) == pytest.approx(
+            _score(s_fast[b].tolist(), log_obs[b], log_init, log_trans, log_dur[b], log_final), abs=1e-9
+        )

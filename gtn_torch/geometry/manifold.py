@@ -105,6 +105,7 @@ class Manifold:
         self.embed_dim = e
         self.tangent_dim = t
         self.is_euclidean = all(isinstance(b, Euclidean) for b in blocks)
+        self._lin = None  # gather table of _log_linear, built on first use
 
     # ----------------------------------------------------------------------------------------- basics
     def __eq__(self, other) -> bool:
@@ -193,6 +194,71 @@ class Manifold:
             else:
                 parts.append(x[..., s] - base[..., s])
         return torch.cat(parts, -1)
+
+    def log_points_t(self, base: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """``Log_{base_k}(x_t)`` of T points under K bases, tangent-major: base (..., K, E), x (..., T, E)
+        (batch dims broadcastable) -> (..., K, tangent_dim, T), i.e. ``log(base[..., :, None, :],
+        x[..., None, :, :]).transpose(-1, -2)``.
+
+        The layout EM wants: per (base, tangent coordinate) a contiguous row over time, so weighted sums
+        over time, ``L^-1 u`` and ``u w u^T`` are plain batched matmuls. Every block's map is linear in ``x``
+        (``x - b`` on Euclidean blocks, ``L(b^*) q`` on quaternion blocks), so one matmul with the K bases'
+        maps stacked does all blocks; only the quaternion log of the relative rotations remains, in place.
+        """
+        if self.is_euclidean:
+            return x.transpose(-1, -2)[..., None, :, :] - base[..., :, :, None]
+        M, c, quats = self._log_linear(base)  # (..., K, D', E), (..., K, D')
+        K, Dq = base.shape[-2], M.shape[-2]
+        rel = torch.matmul(M.flatten(-3, -2), x.transpose(-1, -2))  # (..., K * D', T)
+        rel = rel.view(rel.shape[:-2] + (K, Dq, rel.shape[-1])).add_(c[..., None])
+        for t, w_col in quats:
+            v = rel[..., t, :]  # (..., K, 3, T)
+            w = rel[..., w_col, :]
+            n = (v * v).sum(-2).sqrt_()
+            scale = torch.atan2(n, w.abs()).div_(n.clamp_min_(1e-300)).mul_(2.0)
+            v.mul_(torch.copysign(scale, w)[..., None, :])
+        return rel[..., : self.tangent_dim, :]
+
+    def _log_linear(self, base: torch.Tensor):
+        """(M (..., D', E), c (..., D'), [(tangent slice, w column)]), D' = tangent_dim + n_quat, with
+        ``M x + c`` holding the Euclidean differences ``x - b`` and, per quaternion block, the vector part
+        of ``b^* ⊗ q`` in its tangent slice and its scalar part in an extra column after the D tangent
+        columns. Built by one gather from ``[b, 1]`` with a fixed index and sign table (3 ops)."""
+        if self._lin is None:
+            self._lin = self._log_linear_table()
+        idx, sign, quats = self._lin
+        aug = torch.cat([base, base.new_ones(base.shape[:-1] + (1,))], -1)
+        flat = aug[..., idx.to(base.device)] * sign.to(base.device, base.dtype)
+        Dq, E = self.tangent_dim + len(quats), self.embed_dim
+        return flat[..., : Dq * E].unflatten(-1, (Dq, E)), flat[..., Dq * E :], quats
+
+    def _log_linear_table(self):
+        D, E = self.tangent_dim, self.embed_dim
+        quats = []
+        Dq = D + len(self.quaternion_blocks())
+        idx = torch.zeros(Dq * E + Dq, dtype=torch.long)
+        sign = torch.zeros(Dq * E + Dq, dtype=torch.float64)
+        one = E  # index of the constant 1 in [b, 1]
+        j = D
+        for b, s, t in zip(self.blocks, self.embed_slices, self.tangent_slices):
+            if isinstance(b, Quaternion):
+                # Rows (r_x, r_y, r_z, r_w) of L(b^*) over inputs (qw, qx, qy, qz), as (index, sign) of b.
+                rows = [((1, 0, 3, 2), (-1, 1, 1, -1)), ((2, 3, 0, 1), (-1, -1, 1, 1)),
+                        ((3, 2, 1, 0), (-1, 1, -1, 1)), ((0, 1, 2, 3), (1, 1, 1, 1))]
+                outs = [t.start, t.start + 1, t.start + 2, j]
+                for out, (ii, ss) in zip(outs, rows):
+                    for col in range(4):
+                        idx[out * E + s.start + col] = s.start + ii[col]
+                        sign[out * E + s.start + col] = ss[col]
+                quats.append((t, j))
+                j += 1
+            else:
+                for i in range(b.embed_dim):
+                    idx[(t.start + i) * E + s.start + i] = one
+                    sign[(t.start + i) * E + s.start + i] = 1.0
+                    idx[Dq * E + t.start + i] = s.start + i
+                    sign[Dq * E + t.start + i] = -1.0
+        return idx, sign, quats
 
     def exp(self, base: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """``Exp_base(v)``; base: (..., embed_dim), v: (..., tangent_dim) -> (..., embed_dim)."""

@@ -6,6 +6,7 @@ coordinator executes a skill as ``backend.execute(library.reference(skill, branc
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -18,7 +19,14 @@ import torch
 
 from gtn_torch.backends.base import ReferenceTrajectory
 from gtn_torch.errors import GtnInputError, ModelFormatError
-from gtn_torch.geometry.quaternion import matrix_to_quat, quat_canonical, quat_multiply, quat_to_matrix
+from gtn_torch.geometry.quaternion import (
+    matrix_to_quat,
+    quat_apply,
+    quat_canonical,
+    quat_inverse,
+    quat_multiply,
+    quat_to_matrix,
+)
 from gtn_torch.skills.demos import SkillDemo, frames_from_state
 from gtn_torch.skills.io import load_model, save_model
 from gtn_torch.skills.retrieval import Retrieval, retrieve
@@ -35,6 +43,9 @@ LIBRARY_FORMAT_VERSION = 1
 # the demos' peak speeds instead of 4-5x faster ones and helped assembly, but broke the wall picks
 # together with the lever arm, so it is not a default yet.
 START_FRAME_LEVER_ARM_RAD = 0.3
+HELD_OBJECT_DISTANCE_M = 0.06
+# skills that start holding an object are modelled as the motion of that object (carried_point_demo)
+MODEL_HELD_OBJECT = True
 DEFAULT_RETRIEVAL: dict[str, Any] = {}
 
 
@@ -121,6 +132,59 @@ def skill_demos_from_recordings(recordings: Sequence[Any], spec: SkillSpec) -> l
     return out
 
 
+def frame_lever_arms(demos: Sequence[SkillDemo], lever_arm_rad: float = START_FRAME_LEVER_ARM_RAD) -> list[float]:
+    """(P,) lever arms for :meth:`TPHSMM.fit`: ``lever_arm_rad`` on the start-pose frame (frame 0) and on
+    every object frame that starts within HELD_OBJECT_DISTANCE_M of the hand in all ``demos`` (a held
+    object: its frame is the start pose again, offset by the grasp, and as uncertain far from it), 0 on
+    the others."""
+    F = torch.stack([dm.frames for dm in demos])  # (N, P, 7)
+    dist = (F[:, 1:, :3] - F[:, :1, :3]).norm(dim=-1).amax(0)  # (P - 1,)
+    return [lever_arm_rad] + [lever_arm_rad if float(r) < HELD_OBJECT_DISTANCE_M else 0.0 for r in dist]
+
+
+def compose_poses(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(..., 7) the pose ``a * b`` (``b`` expressed in ``a``); quaternions with ``w >= 0``."""
+    p = a[..., :3] + quat_apply(a[..., 3:], b[..., :3])
+    return torch.cat([p, quat_canonical(quat_multiply(a[..., 3:], b[..., 3:]))], -1)
+
+
+def inverse_pose(a: torch.Tensor) -> torch.Tensor:
+    """(..., 7) the inverse of the poses ``a``."""
+    qi = quat_inverse(a[..., 3:])
+    return torch.cat([-quat_apply(qi, a[..., :3]), qi], -1)
+
+
+def held_object_of(demos: Sequence[SkillDemo], spec: SkillSpec) -> str | None:
+    """The object of ``spec`` that every demo starts holding (gripper closed, the object's frame within
+    HELD_OBJECT_DISTANCE_M of the hand), or None."""
+    for i, obj in enumerate(spec.objects):
+        if all(
+            float(dm.observations[0, 7]) > 0.5
+            and float((dm.frames[1 + i, :3] - dm.frames[0, :3]).norm()) < HELD_OBJECT_DISTANCE_M
+            for dm in demos
+        ):
+            return obj
+    return None
+
+
+def carried_point_demo(demo: SkillDemo, spec: SkillSpec, obj: str) -> SkillDemo:
+    """``demo`` with the hand pose replaced by the pose of the point rigidly attached to the hand where
+    the held ``obj`` is at the start: ``v_t = ee_t * g``, ``g = ee_0^-1 * obj_0`` (the grasp).
+
+    A skill that carries an object to a fixture puts the *object* at the same place in the fixture's
+    frame in every demo, the hand there only up to the grasp, which differs by millimetres to
+    centimetres between picks; no frame of a TP-HSMM moves with the grasp, so a model of the hand pose
+    reproduces the demos' grasps, not the present one. ``v`` is exactly the held object until the
+    release and a fixed rigid transform of the hand always, so ``ee_t = v_t * g^-1`` is recovered
+    exactly at retrieval (:meth:`SkillLibrary.retrieve`).
+    """
+    i = 1 + spec.objects.index(obj)
+    g = compose_poses(inverse_pose(demo.frames[0]), demo.frames[i])
+    obs = demo.observations.clone()
+    obs[:, :7] = compose_poses(obs[:, :7], g.expand(obs.shape[0], 7))
+    return dataclasses.replace(demo, observations=obs)
+
+
 class SkillLibrary:
     """Learned skill models by name.
 
@@ -128,6 +192,8 @@ class SkillLibrary:
         specs: skill name -> SkillSpec.
         models: skill name -> learned TPHSMM (same keys as ``specs``).
         retrieval: keyword arguments for :func:`gtn_torch.skills.retrieval.retrieve` (e.g. control_cost).
+        held_objects: skill name -> the object whose carried point the model describes
+            (:func:`carried_point_demo`), None or missing: the hand pose.
     """
 
     def __init__(
@@ -135,6 +201,7 @@ class SkillLibrary:
         specs: Mapping[str, SkillSpec],
         models: Mapping[str, TPHSMM],
         retrieval: Mapping[str, Any] | None = None,
+        held_objects: Mapping[str, str | None] | None = None,
     ) -> None:
         missing = sorted(set(specs) - set(models))
         if missing:
@@ -142,6 +209,10 @@ class SkillLibrary:
         self.specs = dict(specs)
         self.models = {k: models[k] for k in specs}
         self.retrieval = {**DEFAULT_RETRIEVAL, **(retrieval or {})}
+        self.held_objects = {k: (held_objects or {}).get(k) for k in specs}
+        for k, obj in self.held_objects.items():
+            if obj is not None and obj not in self.specs[k].objects:
+                raise GtnInputError(f"held_objects: {obj!r} is not an object of skill {k!r} {self.specs[k].objects}")
         self.fit_times_s: dict[str, float] = {}
 
     @classmethod
@@ -160,16 +231,19 @@ class SkillLibrary:
         Raises:
             GtnInputError: a skill without demonstrations, or a branch with too few (names both).
         """
-        models, times = {}, {}
+        models, times, held = {}, {}, {}
         for name, spec in specs.items():
             demos = skill_demos_from_recordings(recordings, spec)
             if not demos:
                 raise GtnInputError(f"SkillLibrary.fit: skill {name!r} has no demonstrations")
+            held[name] = held_object_of(demos, spec) if MODEL_HELD_OBJECT else None
+            if held[name] is not None:
+                demos = [carried_point_demo(dm, spec, held[name]) for dm in demos]
             t0 = time.perf_counter()
-            lever = [START_FRAME_LEVER_ARM_RAD] + [0.0] * (spec.n_frames - 1)
+            lever = frame_lever_arms(demos)
             models[name] = TPHSMM.fit(demos, spec, **{"lever_arm_rad": lever, **fit_kwargs})
             times[name] = time.perf_counter() - t0
-        library = cls(specs, models, retrieval)
+        library = cls(specs, models, retrieval, held)
         library.fit_times_s = times
         return library
 
@@ -181,10 +255,22 @@ class SkillLibrary:
 
     def retrieve(self, skill: str, branch: str, state: State, goal: State | None = None) -> Retrieval:
         """Retrieve ``(skill, branch)`` from ``state`` (frames: ee pose, the skill's objects, and the goal
-        poses of its ``goal_objects``, which need the task's ``goal``)."""
+        poses of its ``goal_objects``, which need the task's ``goal``). For a skill with a held object
+        (``held_objects``) ``reference`` is the hand's, ``observations`` / ``mu`` the carried point's."""
         spec, model = self._model(skill)
         spec.branch_index(branch)
-        return retrieve(model, branch, skill_frames(state, spec, goal), state.robot_vector(), **self.retrieval)
+        frames = skill_frames(state, spec, goal)
+        start = state.robot_vector()
+        obj = self.held_objects.get(skill)
+        if obj is None:
+            return retrieve(model, branch, frames, start, **self.retrieval)
+        # the model describes the carried point v = ee * g (see carried_point_demo); g from this state
+        g = compose_poses(inverse_pose(frames[0]), frames[1 + spec.objects.index(obj)])
+        start[:7] = compose_poses(frames[0], g)
+        r = retrieve(model, branch, frames, start, **self.retrieval)
+        ref = r.reference
+        poses = compose_poses(ref.poses, inverse_pose(g).expand_as(ref.poses))
+        return dataclasses.replace(r, reference=ReferenceTrajectory(ref.times, poses, ref.gripper))
 
     def reference(self, skill: str, branch: str, state: State, goal: State | None = None) -> ReferenceTrajectory:
         return self.retrieve(skill, branch, state, goal).reference
@@ -192,7 +278,11 @@ class SkillLibrary:
     def branch_start_loglik(self, skill: str, state: State, goal: State | None = None) -> dict[str, float]:
         """Log-likelihood of ``state`` under each branch's first component (the TPH baseline)."""
         spec, model = self._model(skill)
-        ll = model.branch_start_loglik(skill_frames(state, spec, goal), state.robot_vector())
+        frames, start = skill_frames(state, spec, goal), state.robot_vector()
+        obj = self.held_objects.get(skill)
+        if obj is not None:
+            start[:7] = frames[1 + spec.objects.index(obj)]
+        ll = model.branch_start_loglik(frames, start)
         return {b: float(v) for b, v in zip(model.branches, ll)}
 
     # ---------------------------------------------------------------------------------- persistence
@@ -206,6 +296,7 @@ class SkillLibrary:
             "format_version": LIBRARY_FORMAT_VERSION,
             "skills": {n: s.to_json() for n, s in self.specs.items()},
             "retrieval": self.retrieval,
+            "held_objects": self.held_objects,
         }
         tmp = directory / "library.json.tmp"
         tmp.write_text(json.dumps(meta, indent=2))
@@ -230,4 +321,4 @@ class SkillLibrary:
         except (KeyError, TypeError, GtnInputError) as err:
             raise ModelFormatError(f"{path}: field 'skills' is malformed ({err!r})") from None
         models = {n: load_model(directory / f"{n}.safetensors") for n in specs}
-        return cls(specs, models, meta.get("retrieval", {}))
+        return cls(specs, models, meta.get("retrieval", {}), meta.get("held_objects", {}))

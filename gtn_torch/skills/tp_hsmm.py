@@ -155,6 +155,49 @@ def segment_posterior(logb: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.
     return gamma, logZ
 
 
+def _segment_posterior_kt(logb: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`segment_posterior` in the (N, K, T) layout the EM uses: logb (N, K, T) -> gamma (N, K, T), logZ (N,).
+
+    The backward recursion, read in reversed time, has the same form as the forward one
+    (``new[e] = G[e] + LSE_{s < e}(old[s] - G[s])`` with ``G = C`` forward and ``G = -C(T - .)`` backward),
+    so both run as one stacked (2N, T+1) ``logcumsumexp`` per component: K-1 calls instead of 2(K-1).
+    """
+    N, K, T = logb.shape
+    dev, dt = logb.device, logb.dtype
+    t_idx = torch.arange(T + 1, device=dev)
+    real = t_idx[None, :T] < lengths[:, None]  # (N, T)
+    # Padding steps emit nothing (log 1) so cumulative sums stay finite; boundaries enforce T_n.
+    G = torch.zeros(2 * N, K, T + 1, dtype=dt, device=dev)
+    C = G[:N]
+    torch.cumsum(logb.masked_fill(~real[:, None, :], 0.0), -1, out=C[:, :, 1:])  # C[s] = sum_{t<s} b
+    CT = C.gather(2, lengths[:, None, None].expand(N, K, 1))[..., 0]  # (N, K) C[T_n]
+    # Backward half in reversed time s' = T - s, component order reversed (step j handles K-1-j).
+    torch.neg(C.flip(1, 2), out=G[N:])
+    state = torch.full((2 * N, K, T + 1), -math.inf, dtype=dt, device=dev)
+    # Forward init: segment 0 covers [0, e), e >= 1.  Backward init: segment K-1 covers [s, T_n), s < T_n.
+    state[:N, 0, 1:] = C[:, 0, 1:]
+    state[N:, 0] = torch.where(
+        (T - t_idx)[None] < lengths[:, None], CT[:, K - 1, None] + G[N:, 0], -math.inf
+    )
+    for j in range(1, K):
+        H = torch.logcumsumexp(state[:, j - 1, :T] - G[:, j, :T], -1)  # LSE_{s <= e-1}
+        torch.add(G[:, j, 1:], H, out=state[:, j, 1:])
+    A = state[:N]  # A[:, k, e]: segments 0..k cover [0, e)
+    Bw = state[N:].flip(1, 2)  # Bw[:, k, s]: segments k..K-1 cover [s, T_n)
+    logZ = A[:, K - 1].gather(1, lengths[:, None])[:, 0]  # (N,)
+    if K == 1:
+        return torch.ones(N, 1, T, dtype=dt, device=dev), logZ
+    # Start-time marginals of components 1..K-1 -> CDFs -> responsibilities as CDF differences.
+    cdf = torch.empty(N, K + 1, T, dtype=dt, device=dev)
+    cdf[:, 0] = 1.0
+    cdf[:, K] = 0.0
+    logstart = (A[:, : K - 1, :T] + Bw[:, 1:, :T]).sub_(logZ[:, None, None])
+    torch.cumsum(logstart.exp_(), -1, out=cdf[:, 1:K])
+    cdf[:, 1:K].clamp_(0.0, 1.0)
+    gamma = (cdf[:, :K] - cdf[:, 1:]).clamp_min_(0.0)
+    return gamma, logZ
+
+
 def _log_n_segmentations(lengths: torch.Tensor, K: int) -> torch.Tensor:
     """log C(T_n - 1, K - 1): the number of ways to cut T_n steps into K non-empty segments."""
     n = (lengths - 1).to(torch.float64)
@@ -554,18 +597,25 @@ class TPHSMM:
         bins = torch.floor(tt * K / lengths[:, None].to(torch.float64)).clamp(max=K - 1).long()  # (N, T)
         W = torch.nn.functional.one_hot(bins, K).to(torch.float64) * mask[..., None]  # (N, T, K)
 
+        # Internally every (demo, frame, component) keeps its tangent vectors tangent-major,
+        # U: (N, P, K, dt, T), and responsibilities W: (N, K, T), so the sums over time are contiguous.
+        Xt = X  # (N, P, T, E)
+        W = W.transpose(1, 2).contiguous()  # (N, K, T)
+
+        def log_at(mu):
+            return manifold.log_points_t(mu[br].transpose(1, 2), Xt)  # (N, P, K, dt, T)
+
         def weights_bk(W):
             # (B, K) total weight and (N, K) per-demo weights, normalised per (branch, component).
-            wsum = onehot @ W.sum(1)  # (B, K)
-            return W / wsum[br][:, None, :].clamp_min(1e-300)  # (N, T, K)
+            wsum = onehot @ W.sum(2)  # (B, K)
+            return W / wsum[br][:, :, None].clamp_min(1e-300)  # (N, K, T)
 
         def mean_step(mu, Wn, U=None):
-            """One Karcher step for all (b, k, p): mu (B,K,P,E); Wn (N,T,K); U logs at mu or None."""
+            """One Karcher step for all (b, k, p): mu (B,K,P,E); Wn (N,K,T); U logs at mu or None."""
             if U is None:
-                U = manifold.log(mu[br][:, :, :, None, :], X[:, None])  # (N, K, P, T, dt)
-            # (N, K, 1, 1, T) @ (N, K, P, T, dt): a batched matmul is ~5x faster than the einsum here.
-            vn = (Wn.transpose(1, 2)[:, :, None, None, :] @ U)[..., 0, :]  # (N, K, P, dt)
-            v = torch.einsum("bn,nkpd->bkpd", onehot, vn)
+                U = log_at(mu)
+            vn = (U @ Wn[:, None, :, :, None])[..., 0]  # (N, P, K, dt)
+            v = torch.einsum("bn,npkd->bkpd", onehot, vn)
             return manifold.exp(mu, v), v
 
         def m_step(mu, W, U, n_karcher):
@@ -574,9 +624,9 @@ class TPHSMM:
                 mu, v = mean_step(mu, Wn, U if i == 0 else None)
                 if manifold.is_euclidean or v.abs().max() < 1e-12:
                     break
-            U = manifold.log(mu[br][:, :, :, None, :], X[:, None])  # (N, K, P, T, dt)
-            Uw = U * Wn.transpose(1, 2)[:, :, None, :, None]
-            S = torch.einsum("bn,nkpde->bkpde", onehot, Uw.transpose(-1, -2) @ U)
+            U = log_at(mu)  # (N, P, K, dt, T)
+            Sn = (U * Wn[:, None, :, None, :]) @ U.transpose(-1, -2)  # (N, P, K, dt, dt)
+            S = torch.einsum("bn,npkde->bkpde", onehot, Sn)
             S = 0.5 * (S + S.transpose(-1, -2))
             if shrinkage > 0:
                 # Shrink each block towards (mean variance of the block) * I: with a few demos a frame's
@@ -597,11 +647,18 @@ class TPHSMM:
                 S = S + (lever_p**2 * r2)[..., None, None] * torch.diag(eye3)
             return mu, S + reg_m, U
 
+        eye_d = torch.eye(d, dtype=torch.float64)
+        mask_kt = mask[:, None, :]
+
         def e_step(mu, Sigma, U):
-            L = safe_cholesky(Sigma)[br]  # (N, K, P, dt, dt)
-            logb = gaussian_logpdf_chol(U, L).sum(2).transpose(1, 2)  # (N, T, K)
-            gamma, logZ = segment_posterior(logb, lengths)
-            return gamma * mask[..., None], float(logZ.sum() - log_nseg)
+            L = safe_cholesky(Sigma)  # (B, K, P, dt, dt)
+            Linv = torch.linalg.solve_triangular(L, eye_d.expand(L.shape), upper=False).transpose(1, 2)[br]
+            half_logdet = torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1).transpose(1, 2)[br]  # (N, P, K)
+            z = Linv @ U  # (N, P, K, dt, T)
+            quad = (z * z).sum(-2)  # (N, P, K, T)
+            logb = (quad.sum(1).mul_(-0.5)).sub_(half_logdet.sum(1)[..., None] + 0.5 * d * P * _LOG2PI)
+            gamma, logZ = _segment_posterior_kt(logb, lengths)  # (N, K, T)
+            return gamma * mask_kt, float(logZ.sum() - log_nseg)
 
         # Initial means from the time bins: weighted means on Euclidean blocks, the chordal (Markley)
         # mean on quaternion blocks, refined by Karcher steps inside the first M-step.
@@ -611,11 +668,11 @@ class TPHSMM:
             xs = X[..., sl]  # (N, P, T, e)
             if isinstance(blk, Quaternion):
                 xx = (xs[..., :, None] * xs[..., None, :]).flatten(-2)  # (N, P, T, 16)
-                Mn = Wn0.transpose(1, 2)[:, None] @ xx  # (N, P, K, 16)
+                Mn = Wn0[:, None] @ xx  # (N, P, K, 16)
                 M = torch.einsum("bn,npkf->bkpf", onehot, Mn).unflatten(-1, (4, 4))
                 parts.append(torch.linalg.eigh(M)[1][..., -1])
             else:
-                mn = Wn0.transpose(1, 2)[:, None] @ xs  # (N, P, K, e)
+                mn = Wn0[:, None] @ xs  # (N, P, K, e)
                 parts.append(torch.einsum("bn,npke->bkpe", onehot, mn))
         mu, Sigma, U = m_step(torch.cat(parts, -1), W, None, init_karcher_iter)
         history: list[float] = []
@@ -633,7 +690,7 @@ class TPHSMM:
             history.append(ll)
 
         # Durations: expected segment lengths per demo (each component is one segment).
-        seg = W.sum(1)  # (N, K)
+        seg = W.sum(2)  # (N, K)
         cnt = onehot.sum(1)[:, None]  # (B, 1)
         dmean = (onehot @ seg) / cnt
         dvar = (onehot @ seg**2) / cnt - dmean**2

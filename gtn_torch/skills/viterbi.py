@@ -136,12 +136,15 @@ def hsmm_viterbi(
     fbuf[d_max - 1] = init.numpy()
     # Only maxima in the forward pass; the few argmaxes the backtrace needs are recomputed there.
     deltas = np.empty((T + 1, nb, K))
-    for t in range(1, T + 1):
-        delta = (fbuf[t - 1 : t - 1 + d_max] + w[t - 1]).max(axis=0) + c_t[t]  # (nb, K)
-        deltas[t] = delta
-        if t < T:
-            e = (delta[:, :, None] + trans_np).max(axis=1)  # max over the predecessor h
-            np.subtract(e, c_t[t], out=fbuf[t + d_max - 1])
+    if _is_left_to_right(init, trans):
+        _forward_left_to_right(fbuf, deltas, w, c_t, trans_np, T, d_max)
+    else:
+        for t in range(1, T + 1):
+            delta = (fbuf[t - 1 : t - 1 + d_max] + w[t - 1]).max(axis=0) + c_t[t]  # (nb, K)
+            deltas[t] = delta
+            if t < T:
+                e = (delta[:, :, None] + trans_np).max(axis=1)  # max over the predecessor h
+                np.subtract(e, c_t[t], out=fbuf[t + d_max - 1])
     scores = torch.from_numpy(deltas[T]) + final
     log_prob, k_last = scores.max(dim=-1)
     bad = ~torch.isfinite(log_prob)
@@ -167,6 +170,39 @@ def hsmm_viterbi(
             t = s
         out[bi] = torch.tensor(seq, dtype=torch.long)
     return out.reshape(*batch, T), log_prob.reshape(batch)
+
+
+def _is_left_to_right(init: torch.Tensor, trans: torch.Tensor) -> bool:
+    """True if every batch item starts in component 0 and only moves k -> k+1 (trans: diagonal already -inf)."""
+    K = init.shape[-1]
+    if K < 2:
+        return False
+    step = torch.zeros(K, K, dtype=torch.bool)
+    idx = torch.arange(K - 1)
+    step[idx, idx + 1] = True
+    return bool(torch.isneginf(init[:, 1:]).all()) and bool(torch.isneginf(trans[:, ~step]).all())
+
+
+def _forward_left_to_right(fbuf, deltas, w, c_t, trans_np, T: int, d_max: int) -> None:
+    """The forward pass of :func:`hsmm_viterbi` for a left-to-right chain, filling ``fbuf`` and ``deltas``
+    with the same values as the general step-by-step loop.
+
+    Component k's segment can only follow component k-1's, so ``E_s(k) = delta_s(k-1) + a_{k-1,k}`` and
+    ``delta_t(k) = max_d [E_{t-d}(k) - C_k(t-d) + log p_k(d)] + C_k(t)`` is, for all t at once, a max over
+    a sliding window: K vectorised steps (one numpy op each) instead of T sequential ones.
+
+    fbuf: (Dmax + T - 1, nb, K) with row Dmax - 1 = log pi and -inf above; deltas: (T + 1, nb, K) out;
+    w: (T, Dmax, nb, K) masked reversed duration table; c_t: (T + 1, nb, K); trans_np: (nb, K, K).
+    """
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    K = fbuf.shape[-1]
+    for k in range(K):
+        if k > 0:
+            # Same operation order as the general loop: (delta + a) - C.
+            fbuf[d_max : d_max + T - 1, :, k] = (deltas[1:T, :, k - 1] + trans_np[:, k - 1, k]) - c_t[1:T, :, k]
+        win = sliding_window_view(fbuf[:, :, k], d_max, axis=0)  # (T, nb, Dmax): rows t-1 .. t-2+Dmax
+        deltas[1:, :, k] = (win + w[:, :, :, k].transpose(0, 2, 1)).max(axis=-1) + c_t[1:, :, k]
 
 
 def segments_from_states(states: torch.Tensor) -> list[tuple[int, int]]:
