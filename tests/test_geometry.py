@@ -294,3 +294,36 @@ def test_explicit_euclidean_frames():
     Fb = Frames.stack([F, Frames(A.flip(0), b.flip(0))])
     xb = Fb.world_to_local(x)
     assert torch.allclose(xb[1, 0], xl[1]) and torch.allclose(xb[0], xl)
+
+
+@pytest.mark.parametrize(
+    "blocks",
+    [
+        "robot",
+        (Quaternion(), Euclidean(2), Quaternion()),
+        (Euclidean(3, position=True),),
+    ],
+)
+def test_log_points_t_equals_pointwise_log(blocks):
+    """The fused matmul log (EM's layout) against the per-block log, incl. w < 0 and a 180-degree case."""
+    from gtn_torch.geometry.manifold import Manifold, robot_pose_manifold
+
+    m = robot_pose_manifold() if blocks == "robot" else Manifold(list(blocks))
+    gen = torch.Generator().manual_seed(0)
+
+    def rnd(*shape):
+        x = torch.randn(*shape, m.embed_dim, generator=gen, dtype=torch.float64)
+        for b, s in zip(m.blocks, m.embed_slices):
+            if isinstance(b, Quaternion):
+                x[..., s] = x[..., s] / x[..., s].norm(dim=-1, keepdim=True)
+        return x
+
+    base, x = rnd(3, 2, 5), rnd(3, 1, 40)  # (..., K, E), (..., T, E) with broadcast batch dims
+    if m.quaternion_blocks():
+        s = m.embed_slices[m.quaternion_blocks()[0]]
+        x[0, 0, 0, s] = torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=torch.float64)
+        base[0, 0, 0, s] = torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=torch.float64)
+    got = m.log_points_t(base, x)
+    want = m.log(base[..., :, None, :], x[..., None, :, :]).transpose(-1, -2)
+    assert got.shape == (3, 2, 5, m.tangent_dim, 40)
+    assert torch.allclose(got, want, atol=1e-13, rtol=0)
