@@ -377,7 +377,7 @@ class TPHSMM:
 
     # ---------------------------------------------------------------------------------- reproduction
     def world_gaussians(
-        self, frames: Frames | torch.Tensor, branch: str | int, n_iter: int = 10, tol: float = 1e-12
+        self, frames: Frames | torch.Tensor, branch: str | int, n_iter: int = 10, tol: float = 1e-9
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The branch's components as world Gaussians for new frames (product over frames).
 
@@ -386,7 +386,8 @@ class TPHSMM:
         ``N(u_p = Log_x(mu_p), J_p Sigma_p J_p^T)`` (``J_p`` the first-order transport of the body
         convention, identity on Euclidean blocks), they are combined in information form,
         ``x <- Exp_x(Lambda^-1 sum_p Lambda_p u_p)``, and this is repeated until the step is below
-        ``tol`` (at most ``n_iter`` times). On purely Euclidean models this is the closed form
+        ``tol`` (at most ``n_iter`` times; 1e-9 m / rad is far below any physical effect, and each
+        iteration gains a factor of 10-30). On purely Euclidean models this is the closed form
         ``Sigma = (sum_p Sigma_p^-1)^-1, mu = Sigma sum_p Sigma_p^-1 mu_p`` after one step.
 
         Args:
