@@ -6,16 +6,18 @@ branch:
   _partial_: true
   rotation: quat          # quat (3+4 per transform, w >= 0) | logmap (3+3)
   canonical_symmetric: true
-  # beyond the paper, off by default (see gtn_torch/features/extractors.py): in_next = frame i in
-  # frame j (box inside the bin); fold appends |translation| and |rotation vector part|
-  chain_translation: in_prev
-  fold: false
+  # beyond the paper (see gtn_torch/features/extractors.py): in_next = frame i in frame j (the box
+  # inside the bin); fold appends |translation| and |rotation vector part|, so "near either wall"
+  # is linearly separable. Measured with per-class novelty, expert skills, seeds 0-2: frozen-test
+  # success 0.88 -> 0.98 (assembly), 0.97 -> 0.97 (bin sorting), confident-but-wrong 22 -> 14 / 23 -> 21.
+  chain_translation: in_next
+  fold: true
 edge:
   _target_: gtn_torch.features.factories.edge_feature
   _partial_: true
   rotation: quat
   translation: world
   canonical_symmetric: true
-  chain_translation: in_prev
-  fold: false
+  chain_translation: in_next
+  fold: true
   current_positions: false   # append every frame's position in every other frame (current state)

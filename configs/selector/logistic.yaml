@@ -5,7 +5,7 @@ branch:
   _target_: gtn_torch.pipeline.logistic_selector_factory
   _partial_: true
   l2: 0.1
-  novelty_per_class: false   # true: novelty measured to the samples of the class about to be chosen
+  novelty_per_class: true    # novelty measured to the samples of the class about to be chosen
 edge_params:
   l2: 0.1
-  novelty_per_class: false
+  novelty_per_class: true
