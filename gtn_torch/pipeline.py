@@ -7,7 +7,9 @@ selector factories) so every ablation is a different argument, not a different c
 
 from __future__ import annotations
 
+import fcntl
 import logging
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -42,14 +44,20 @@ def prepare_demonstrations(
 
     name = f"{app.name}_demos_v{DEMONSTRATOR_VERSION}_n{demos_per_branch}_seed{seed}.h5"
     path = Path(cache_dir) / name
-    if path.exists():
-        return load_demonstrations(path), path
     path.parent.mkdir(parents=True, exist_ok=True)
-    log.info("recording %d demonstrations per branch of %s (seed %d)", demos_per_branch, app.name, seed)
-    t0 = time.perf_counter()
-    demos = generate_demonstrations(app, seed=seed, demos_per_branch=demos_per_branch)
-    save_demonstrations(path, demos)
-    log.info("recorded %d demonstrations in %.1f s -> %s", len(demos), time.perf_counter() - t0, path)
+    # Parallel sweep jobs share the cache: one records while the others wait on the lock, and the
+    # file appears atomically, so nobody reads a half-written one.
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if path.exists():
+            return load_demonstrations(path), path
+        log.info("recording %d demonstrations per branch of %s (seed %d)", demos_per_branch, app.name, seed)
+        t0 = time.perf_counter()
+        demos = generate_demonstrations(app, seed=seed, demos_per_branch=demos_per_branch)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        save_demonstrations(tmp, demos)
+        os.replace(tmp, path)
+        log.info("recorded %d demonstrations in %.1f s -> %s", len(demos), time.perf_counter() - t0, path)
     return demos, path
 
 
