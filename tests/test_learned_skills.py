@@ -69,6 +69,8 @@ def test_learned_skills_reach_their_effects(name):
     lib = SkillLibrary.fit(app.skills, generate_demonstrations(app, seed=0))
     ok, total, solved = _run_tasks(app, lib, range(1000, 1040))
     rates = {k: ok[k] / total[k] for k in total}
+    counts = {f"{s}/{b}": f"{ok[(s, b)]}/{total[(s, b)]}" for s, b in sorted(total)}
+    print(name, "tasks solved", solved, "/ 40;", counts)
     assert all(r >= 0.95 for r in rates.values()), rates
     assert solved >= 0.9 * 40, solved
 
@@ -122,7 +124,8 @@ def _place_recordings(grasps, starts, target, n=40):
             s = 3 * s**2 - 2 * s**3
             ee = torch.cat([p0 + s * (ee_end - p0), q])
             box = torch.cat([ee[:3] + quat_apply(q, g), q])
-            states.append(State(ee_pose=ee, gripper=1.0 if k < n - 5 else 0.0, objects={"box": box, "fixture": fixture}))
+            grip = 1.0 if k < n - 5 else 0.0
+            states.append(State(ee_pose=ee, gripper=grip, objects={"box": box, "fixture": fixture}))
         recs.append(_Recording("place", "default", [0.04 * k for k in range(n)], states))
     return recs
 
@@ -169,3 +172,27 @@ def test_held_object_is_modelled_as_the_carried_point(tmp_path, monkeypatch):
     loaded = SkillLibrary.load(tmp_path)
     assert loaded.held_objects == {"place": "box"}
     assert torch.allclose(loaded.reference("place", "default", new).poses, lib.reference("place", "default", new).poses)
+
+
+def test_further_goal_demos_need_a_new_goal_on_both_axes():
+    """A second sort demo is recorded only towards a slot that differs from the first in x and in y."""
+    from gtn_torch.backends.mujoco.demonstrator import GOAL_FRAME_MIN_SPREAD_M, _goal_positions, _new_goal_situation
+    from gtn_torch.state import State
+
+    app = make_application("bin_sorting")
+
+    def goal_at(x, y):
+        return State(torch.tensor([0.4, 0.0, 0.5, 0.0, 1.0, 0.0, 0.0], dtype=torch.float64), 0.0,
+                     {"box": torch.tensor([x, y, 0.075, 1.0, 0.0, 0.0, 0.0], dtype=torch.float64)})
+
+    pair = ("sort", "default")
+    seen = {pair: []}
+    assert _new_goal_situation(app, pair, goal_at(0.45, 0.51), seen)
+    seen[pair].append(_goal_positions(app, "sort", goal_at(0.45, 0.51)))
+    d = GOAL_FRAME_MIN_SPREAD_M
+    assert not _new_goal_situation(app, pair, goal_at(0.45, 0.51), seen)  # the same slot
+    assert not _new_goal_situation(app, pair, goal_at(0.35, 0.51), seen)  # another row, same column
+    assert not _new_goal_situation(app, pair, goal_at(0.45 - 2 * d, 0.51 - 0.5 * d), seen)
+    assert _new_goal_situation(app, pair, goal_at(0.35, 0.42), seen)
+    # skills without goal frames always record
+    assert _new_goal_situation(app, ("scan", "default"), goal_at(0.45, 0.51), {("scan", "default"): seen[pair]})

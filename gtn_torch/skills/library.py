@@ -38,15 +38,28 @@ LIBRARY_FORMAT_VERSION = 1
 
 # Defaults for learning from the few scripted demos of an application (measured on both MuJoCo apps):
 # the start-pose frame (frame 0) is trusted near its origin only (lever arm 0.3 rad: it no longer pulls
-# the grasp 1-2 cm off the object; assembly grasps land within 1 mm; object frames get none, a lever arm
-# on the bin frame broke the tilted wall picks). A damped LQR reference (retrieval vel_weight=10) gives
-# the demos' peak speeds instead of 4-5x faster ones and helped assembly, but broke the wall picks
-# together with the lever arm, so it is not a default yet.
+# the grasp 1-2 cm off the object; assembly grasps land within 1 mm); so is the frame of an object held
+# at the start (it is the start pose again, offset by the grasp); other object frames get none (a lever
+# arm on the bin frame broke the tilted wall picks, one on the box in the bin the grasps).
 START_FRAME_LEVER_ARM_RAD = 0.3
+# ... and vague in orientation too (variance 0.05 rad^2, ~13 deg, on frame 0's rotation dims): two demos
+# from one start orientation made it as sure of the grasp orientation as the object frame, so a new
+# start yaw turned the boundary grasp 5 deg and 5 mm off (the cap then hung on a finger in drop/from_side)
+# and shifted the wall-pick cup 1-2 cm; with it drop/from_side 4/11 -> 12/12, press_shift/corner_pn 0/2 -> 2/2.
+START_FRAME_ORIENTATION_VAR = 0.05
 HELD_OBJECT_DISTANCE_M = 0.06
 # skills that start holding an object are modelled as the motion of that object (carried_point_demo)
 MODEL_HELD_OBJECT = True
-DEFAULT_RETRIEVAL: dict[str, Any] = {}
+# ... with its orientation where the demos release it in one orientation (within this angle, and within
+# half the spread at the start), e.g. a box squared to the sort rows; else the carried point keeps the
+# hand's orientation (a box dropped into a bin at any yaw: its yaw would otherwise correlate spuriously
+# with the place in two demos)
+CARRY_ROTATION_MAX_SPREAD_RAD = 0.2
+# Retrieval: a damped LQR (vel_weight 3: the demos' speeds instead of 4-5x faster references that
+# tripped the joint-speed guard in flip / scan / drop_bin) with orientation moves 10x dearer than
+# positions (rotation_control_cost 1e-4 vs control_cost 1e-5). Sweep over seeds 1000-1039 (tasks solved
+# bin_sorting / assembly): vel_weight 0: 19 / 26, 3: 34 / 30, 10: 33 / 32, 3 + rotation cost: 34 / 32.
+DEFAULT_RETRIEVAL: dict[str, Any] = {"vel_weight": 3.0, "rotation_control_cost": 1e-4}
 
 
 def _symmetry_rotations(group: str) -> torch.Tensor:
@@ -167,7 +180,33 @@ def held_object_of(demos: Sequence[SkillDemo], spec: SkillSpec) -> str | None:
     return None
 
 
-def carried_point_demo(demo: SkillDemo, spec: SkillSpec, obj: str) -> SkillDemo:
+def grasp_offset(frames: torch.Tensor, spec: SkillSpec, obj: str, rotation: bool = True) -> torch.Tensor:
+    """(7,) the held ``obj``'s pose in the hand's frame, from a skill's (P, 7) ``frames``; with
+    ``rotation`` False only its position (identity rotation)."""
+    g = compose_poses(inverse_pose(frames[0]), frames[1 + spec.objects.index(obj)])
+    if not rotation:
+        g = torch.cat([g[:3], torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=g.dtype)])
+    return g
+
+
+def release_orientation_spread(
+    demos: Sequence[SkillDemo], spec: SkillSpec, obj: str, at_start: bool = False
+) -> float:
+    """Largest angle (rad) between the held ``obj``'s orientations at the release (first step with the
+    gripper open, else the end; with ``at_start`` at the first step) over ``demos``."""
+    qs = []
+    for dm in demos:
+        open_ = torch.nonzero(dm.observations[:, 7] < 0.5)
+        t = int(open_[0]) if len(open_) else dm.observations.shape[0] - 1
+        t = 0 if at_start else t
+        v = compose_poses(dm.observations[t, :7], grasp_offset(dm.frames, spec, obj))
+        qs.append(v[3:])
+    q = torch.stack(qs)
+    dots = (q @ q.T).abs().clamp(max=1.0)
+    return float(2 * torch.acos(dots).max())
+
+
+def carried_point_demo(demo: SkillDemo, spec: SkillSpec, obj: str, rotation: bool = True) -> SkillDemo:
     """``demo`` with the hand pose replaced by the pose of the point rigidly attached to the hand where
     the held ``obj`` is at the start: ``v_t = ee_t * g``, ``g = ee_0^-1 * obj_0`` (the grasp).
 
@@ -178,8 +217,7 @@ def carried_point_demo(demo: SkillDemo, spec: SkillSpec, obj: str) -> SkillDemo:
     release and a fixed rigid transform of the hand always, so ``ee_t = v_t * g^-1`` is recovered
     exactly at retrieval (:meth:`SkillLibrary.retrieve`).
     """
-    i = 1 + spec.objects.index(obj)
-    g = compose_poses(inverse_pose(demo.frames[0]), demo.frames[i])
+    g = grasp_offset(demo.frames, spec, obj, rotation)
     obs = demo.observations.clone()
     obs[:, :7] = compose_poses(obs[:, :7], g.expand(obs.shape[0], 7))
     return dataclasses.replace(demo, observations=obs)
@@ -194,6 +232,8 @@ class SkillLibrary:
         retrieval: keyword arguments for :func:`gtn_torch.skills.retrieval.retrieve` (e.g. control_cost).
         held_objects: skill name -> the object whose carried point the model describes
             (:func:`carried_point_demo`), None or missing: the hand pose.
+        carry_rotation: skill name -> whether that carried point has the object's orientation (else the
+            hand's); default False.
     """
 
     def __init__(
@@ -202,6 +242,7 @@ class SkillLibrary:
         models: Mapping[str, TPHSMM],
         retrieval: Mapping[str, Any] | None = None,
         held_objects: Mapping[str, str | None] | None = None,
+        carry_rotation: Mapping[str, bool] | None = None,
     ) -> None:
         missing = sorted(set(specs) - set(models))
         if missing:
@@ -210,6 +251,7 @@ class SkillLibrary:
         self.models = {k: models[k] for k in specs}
         self.retrieval = {**DEFAULT_RETRIEVAL, **(retrieval or {})}
         self.held_objects = {k: (held_objects or {}).get(k) for k in specs}
+        self.carry_rotation = {k: bool((carry_rotation or {}).get(k, False)) for k in specs}
         for k, obj in self.held_objects.items():
             if obj is not None and obj not in self.specs[k].objects:
                 raise GtnInputError(f"held_objects: {obj!r} is not an object of skill {k!r} {self.specs[k].objects}")
@@ -225,25 +267,39 @@ class SkillLibrary:
     ) -> SkillLibrary:
         """Learn every skill of ``specs`` from ``recordings`` (see :func:`skill_demos_from_recordings`).
 
-        ``fit_kwargs`` go to :meth:`TPHSMM.fit` (default ``lever_arm_rad``: START_FRAME_LEVER_ARM_RAD on
-        the start-pose frame, 0 on the others); ``retrieval`` on top of :data:`DEFAULT_RETRIEVAL`.
+        ``fit_kwargs`` go to :meth:`TPHSMM.fit` (defaults: ``lever_arm_rad`` from :func:`frame_lever_arms`,
+        ``frame_reg`` START_FRAME_ORIENTATION_VAR on the start-pose frame's orientation); ``retrieval`` on
+        top of :data:`DEFAULT_RETRIEVAL`. A skill whose demos all start holding one of its objects
+        (:func:`held_object_of`) is learned as that object's carried point (:func:`carried_point_demo`).
 
         Raises:
             GtnInputError: a skill without demonstrations, or a branch with too few (names both).
         """
-        models, times, held = {}, {}, {}
+        models, times, held, carry_rot = {}, {}, {}, {}
         for name, spec in specs.items():
             demos = skill_demos_from_recordings(recordings, spec)
             if not demos:
                 raise GtnInputError(f"SkillLibrary.fit: skill {name!r} has no demonstrations")
             held[name] = held_object_of(demos, spec) if MODEL_HELD_OBJECT else None
+            carry_rot[name] = False
             if held[name] is not None:
-                demos = [carried_point_demo(dm, spec, held[name]) for dm in demos]
+                # the skill turns the object into one orientation: it is released alike, and more alike
+                # than it was held at the start (two demos may start alike by chance: a drop at any yaw)
+                spread = release_orientation_spread(demos, spec, held[name])
+                spread0 = release_orientation_spread(demos, spec, held[name], at_start=True)
+                carry_rot[name] = spread < CARRY_ROTATION_MAX_SPREAD_RAD and spread < 0.5 * spread0
+                demos = [carried_point_demo(dm, spec, held[name], carry_rot[name]) for dm in demos]
             t0 = time.perf_counter()
             lever = frame_lever_arms(demos)
-            models[name] = TPHSMM.fit(demos, spec, **{"lever_arm_rad": lever, **fit_kwargs})
+            # frame 0: lever arm on positions, a variance floor on orientations (see the constants)
+            extra: dict[str, Any] = {"lever_arm_rad": lever}
+            if START_FRAME_ORIENTATION_VAR > 0:
+                freg = torch.zeros(spec.n_frames, 7, dtype=torch.float64)
+                freg[0, 3:6] = START_FRAME_ORIENTATION_VAR
+                extra["frame_reg"] = freg
+            models[name] = TPHSMM.fit(demos, spec, **{**extra, **fit_kwargs})
             times[name] = time.perf_counter() - t0
-        library = cls(specs, models, retrieval, held)
+        library = cls(specs, models, retrieval, held, carry_rot)
         library.fit_times_s = times
         return library
 
@@ -265,7 +321,7 @@ class SkillLibrary:
         if obj is None:
             return retrieve(model, branch, frames, start, **self.retrieval)
         # the model describes the carried point v = ee * g (see carried_point_demo); g from this state
-        g = compose_poses(inverse_pose(frames[0]), frames[1 + spec.objects.index(obj)])
+        g = grasp_offset(frames, spec, obj, self.carry_rotation[skill])
         start[:7] = compose_poses(frames[0], g)
         r = retrieve(model, branch, frames, start, **self.retrieval)
         ref = r.reference
@@ -281,7 +337,7 @@ class SkillLibrary:
         frames, start = skill_frames(state, spec, goal), state.robot_vector()
         obj = self.held_objects.get(skill)
         if obj is not None:
-            start[:7] = frames[1 + spec.objects.index(obj)]
+            start[:7] = compose_poses(frames[0], grasp_offset(frames, spec, obj, self.carry_rotation[skill]))
         ll = model.branch_start_loglik(frames, start)
         return {b: float(v) for b, v in zip(model.branches, ll)}
 
@@ -297,6 +353,7 @@ class SkillLibrary:
             "skills": {n: s.to_json() for n, s in self.specs.items()},
             "retrieval": self.retrieval,
             "held_objects": self.held_objects,
+            "carry_rotation": self.carry_rotation,
         }
         tmp = directory / "library.json.tmp"
         tmp.write_text(json.dumps(meta, indent=2))
@@ -321,4 +378,6 @@ class SkillLibrary:
         except (KeyError, TypeError, GtnInputError) as err:
             raise ModelFormatError(f"{path}: field 'skills' is malformed ({err!r})") from None
         models = {n: load_model(directory / f"{n}.safetensors") for n in specs}
-        return cls(specs, models, meta.get("retrieval", {}), meta.get("held_objects", {}))
+        return cls(
+            specs, models, meta.get("retrieval", {}), meta.get("held_objects", {}), meta.get("carry_rotation", {})
+        )

@@ -31,7 +31,12 @@ from gtn_torch.errors import GtnInputError
 from gtn_torch.state import State
 
 #: Bumped whenever the scripted demonstrations change (cached demo files carry it in their name).
-DEMONSTRATOR_VERSION = 2
+DEMONSTRATOR_VERSION = 3
+
+#: A further demo of a (skill, branch) is recorded only where each of the skill's goal frames (the task's
+#: goal poses of its ``goal_objects``) differs by at least this much (m) along each horizontal axis from
+#: that frame in every demo so far.
+GOAL_FRAME_MIN_SPREAD_M = 0.03
 
 def _generic(backend: Backend):
     """The MujocoBackend inside a CellBackend (or the backend itself)."""
@@ -199,6 +204,7 @@ def generate_demonstrations(
     wanted = list(only) if only is not None else app.skill_branches()
     for s, b in wanted:
         app.check_skill(s, b)
+    goal_frames: dict[tuple[str, str], list[np.ndarray]] = {pair: [] for pair in wanted}
     need = {pair: demos_per_branch for pair in wanted}
     got: dict[tuple[str, str], list[Demonstration]] = {pair: [] for pair in wanted}
     be = backend if backend is not None else app.make_backend()
@@ -217,7 +223,7 @@ def generate_demonstrations(
             if decision is None:
                 stats.tasks_solved += 1
                 break
-            record = need.get(decision, 0) > 0
+            record = need.get(decision, 0) > 0 and _new_goal_situation(app, decision, inst.goal, goal_frames)
             if record and start_variation is not None:
                 moved = be.execute(start_variation.reference(state, np.random.default_rng([seed, i, n, 1])))
                 if moved.aborted:
@@ -255,9 +261,36 @@ def generate_demonstrations(
                     )
                 )
                 need[decision] -= 1
+                goal_frames[decision].append(_goal_positions(app, decision[0], inst.goal))
             state = after
     stats.wall_s = time.perf_counter() - t0
     return [d for pair in wanted for d in got[pair]]
+
+
+def _goal_positions(app: Application, skill: str, goal: State) -> np.ndarray:
+    """(G, 3) positions of the goal frames of ``skill`` (its ``goal_objects`` in ``goal``)."""
+    objs = app.skills[skill].goal_objects
+    return np.array([goal.object_pose(o).numpy()[:3] for o in objs], dtype=np.float64).reshape(len(objs), 3)
+
+
+def _new_goal_situation(
+    app: Application, pair: tuple[str, str], goal: State, seen: dict[tuple[str, str], list[np.ndarray]]
+) -> bool:
+    """Whether a demo of ``pair`` towards ``goal`` shows a new situation for its goal frames.
+
+    Two demos with the same goal pose (e.g. both sorts into one row slot) give a TP-HSMM no way to
+    tell the goal frame from the fixed table frame: both are equally confident, and at a new slot the
+    reproduction lands between them. So, like a teacher showing a skill in different situations, a
+    further demo is recorded only where every goal frame differs from all earlier demos' along both
+    horizontal axes (by at least GOAL_FRAME_MIN_SPREAD_M each: a frame is told apart only along the axes
+    the demos vary it in); skills without goal frames are unaffected.
+    """
+    if not seen.get(pair):
+        return True
+    g = _goal_positions(app, pair[0], goal)
+    if g.shape[0] == 0:
+        return True
+    return all(np.abs(g - prev)[:, :2].min() >= GOAL_FRAME_MIN_SPREAD_M for prev in seen[pair])
 
 
 def states_tensor(states: list[State]) -> torch.Tensor:
