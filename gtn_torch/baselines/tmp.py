@@ -249,6 +249,19 @@ class TmpPlanner:
         self.memo_pos_m, self.memo_rot_deg = memo_pos_m, memo_rot_deg
 
     # -------------------------------------------------------------------------------------- search
+    def _search_as_rollouts(self, state: State, goal: State) -> SearchResult:
+        """:meth:`search` with an executor that records phases (``SkillExecutor``) told that these
+        executions are rollouts, so the skill-success metric counts only the real execution."""
+        begin = getattr(self.execute_skill, "begin_phase", None)
+        previous = getattr(self.execute_skill, "phase", None)
+        if begin is not None:
+            begin("search")
+        try:
+            return self.search(state, goal)
+        finally:
+            if begin is not None:
+                begin(previous)
+
     def search(self, state: State, goal: State, time_budget_s: float | None = None) -> SearchResult:
         """Breadth-first search from the backend's current physical state (observed as ``state``).
 
@@ -338,7 +351,7 @@ class TmpPlanner:
             if self.app.is_solved(state, goal):
                 break
             start_snapshot = self.backend.save_state()
-            found = self.search(state, goal)
+            found = self._search_as_rollouts(state, goal)
             searches.append(found)
             self.backend.restore_state(start_snapshot)
             if found.plan is None:
