@@ -135,6 +135,8 @@ def plot_fig8(groups: dict[tuple[str, str], list[dict]], path: Path) -> None:
         for method in sorted(m for t, m in groups if t == task):
             runs = groups[(task, method)]
             n_blocks = max(len(r["blocks"]) for r in runs)
+            if n_blocks == 0:  # a method without a learning phase (TMP, MAN) asks nobody
+                continue
             x = np.arange(n_blocks)
             for series, key, style in (("skill", "inputs_network", "-o"), ("branch", "inputs_branch", "--s")):
                 stats_ = [mean_ci([r["blocks"][b][key] for r in runs if b < len(r["blocks"])]) for b in x]
