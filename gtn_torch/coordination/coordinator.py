@@ -351,23 +351,7 @@ class Coordinator:
                 res.network_queries += 1
                 if truth is not None and skill != truth[0]:
                     res.wrong_skill_answers += 1
-                self._journal(
-                    episode=ep,
-                    step=step,
-                    kind="skill",
-                    node=node,
-                    skill=None,
-                    answer=skill,
-                    features=h,
-                    state=state,
-                    candidates=probs,
-                    human=True,
-                    learn=learn,
-                )
-                if learn:
-                    t1 = time.perf_counter()
-                    self.gtn.add_sample(node, h, skill)
-                    refit_t += time.perf_counter() - t1
+                refit_t += self._teach_edge(ep, step, "skill", node, skill, h, state, probs, learn)
             else:
                 skill = max(probs, key=lambda k: probs[k])
                 if truth is not None and skill != truth[0]:
@@ -377,23 +361,7 @@ class Coordinator:
                     skill = self._validate_skill(fix)
                     skill_corrected = True
                     res.skill_corrections += 1
-                    self._journal(
-                        episode=ep,
-                        step=step,
-                        kind="correct_skill",
-                        node=node,
-                        skill=None,
-                        answer=skill,
-                        features=h,
-                        state=state,
-                        candidates=probs,
-                        human=True,
-                        learn=learn,
-                    )
-                    if learn:
-                        t1 = time.perf_counter()
-                        self.gtn.add_sample(node, h, skill)
-                        refit_t += time.perf_counter() - t1
+                    refit_t += self._teach_edge(ep, step, "correct_skill", node, skill, h, state, probs, learn)
             skill_ok = None if truth is None else skill == truth[0]
             if skill == STOP:
                 res.reason = "stop"
@@ -443,11 +411,7 @@ class Coordinator:
                 res.branch_queries += 1
                 if btruth is not None and branch != btruth:
                     res.wrong_branch_answers += 1
-                self._learn_branch(ep, step, "branch", skill, branch, x, state, bprobs, learn)
-                if learn:
-                    t1 = time.perf_counter()
-                    self._add_branch(bsel, x, branch)
-                    refit_t += time.perf_counter() - t1
+                refit_t += self._teach_branch(ep, step, "branch", skill, branch, x, state, bprobs, learn)
             elif branch_reason == "confident":
                 if btruth is not None and branch != btruth:
                     res.confident_wrong_branches += 1
@@ -456,11 +420,7 @@ class Coordinator:
                     branch = self._validate_branch(skill, fix)
                     branch_corrected = True
                     res.branch_corrections += 1
-                    self._learn_branch(ep, step, "correct_branch", skill, branch, x, state, bprobs, learn)
-                    if learn:
-                        t1 = time.perf_counter()
-                        self._add_branch(bsel, x, branch)
-                        refit_t += time.perf_counter() - t1
+                    refit_t += self._teach_branch(ep, step, "correct_branch", skill, branch, x, state, bprobs, learn)
             branch_ok = None if btruth is None else branch == btruth
 
             # ---- execute and observe
@@ -511,24 +471,26 @@ class Coordinator:
             self.checkpoint()
         return res
 
-    def _add_branch(self, sel: Selector, x: Any, branch: str) -> None:
-        sel.add_sample(x, branch)
+    def _teach_edge(self, ep, step, kind, node, skill, h, state, probs, learn) -> float:
+        """Journal a human's skill answer (before acting on it), then learn it; returns the refit seconds."""
+        self._journal(episode=ep, step=step, kind=kind, node=node, skill=None, answer=skill, features=h,
+                      state=state, candidates=probs, human=True, learn=learn)
+        if not learn:
+            return 0.0
+        t0 = time.perf_counter()
+        self.gtn.add_sample(node, h, skill)
+        return time.perf_counter() - t0
 
-    def _learn_branch(self, ep, step, kind, skill, branch, x, state, probs, learn) -> None:
+    def _teach_branch(self, ep, step, kind, skill, branch, x, state, probs, learn) -> float:
+        """Journal a human's branch answer (before acting on it), then learn it; returns the refit seconds."""
         feats = None if x is None or isinstance(x, State) else x
-        self._journal(
-            episode=ep,
-            step=step,
-            kind=kind,
-            node=None,
-            skill=skill,
-            answer=branch,
-            features=feats,
-            state=state,
-            candidates=probs,
-            human=True,
-            learn=learn,
-        )
+        self._journal(episode=ep, step=step, kind=kind, node=None, skill=skill, answer=branch, features=feats,
+                      state=state, candidates=probs, human=True, learn=learn)
+        if not learn:
+            return 0.0
+        t0 = time.perf_counter()
+        self.branch_selectors[skill].add_sample(x, branch)
+        return time.perf_counter() - t0
 
     def run(self, instances: Sequence[TaskInstance]) -> list[EpisodeResult]:
         return [self.run_instance(inst) for inst in instances]
