@@ -132,7 +132,7 @@ def plot_fig8(groups: dict[tuple[str, str], list[dict]], path: Path) -> None:
     fig, axes = plt.subplots(2, len(tasks), figsize=(5.5 * len(tasks), 7), dpi=100, squeeze=False)
     for col, task in enumerate(tasks):
         ax_in, ax_conf = axes[0, col], axes[1, col]
-        for method in sorted(m for t, m in groups if t == task):
+        for colour, method in enumerate(sorted(m for t, m in groups if t == task)):
             runs = groups[(task, method)]
             n_blocks = max(len(r["blocks"]) for r in runs)
             if n_blocks == 0:  # a method without a learning phase (TMP, MAN) asks nobody
@@ -142,10 +142,16 @@ def plot_fig8(groups: dict[tuple[str, str], list[dict]], path: Path) -> None:
                 stats_ = [mean_ci([r["blocks"][b][key] for r in runs if b < len(r["blocks"])]) for b in x]
                 m = np.array([s[0] for s in stats_])
                 h = np.nan_to_num(np.array([s[1] for s in stats_]))
-                ax_in.errorbar(x, m, yerr=h, fmt=style, capsize=3, label=f"{method}: {series}")
+                ax_in.errorbar(x, m, yerr=h, fmt=style, color=f"C{colour}", capsize=3, label=f"{method}: {series}")
             lows = [mean_ci([r["blocks"][b]["lowest_confidence"] for r in runs if b < len(r["blocks"])]) for b in x]
             ax_conf.errorbar(
-                x, [v[0] for v in lows], yerr=np.nan_to_num([v[1] for v in lows]), fmt="-o", capsize=3, label=method
+                x,
+                [v[0] for v in lows],
+                yerr=np.nan_to_num([v[1] for v in lows]),
+                fmt="-o",
+                color=f"C{colour}",
+                capsize=3,
+                label=method,
             )
         paper = PAPER_FIG8.get(task)
         if paper:
