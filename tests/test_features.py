@@ -230,14 +230,22 @@ def _with_cap(state: State, pose) -> State:
     return dataclasses.replace(state, objects=objects)
 
 
-def test_canonical_pose_matches_the_skill_library():
-    from gtn_torch.features.extractors import canonical_pose
-    from gtn_torch.skills.library import canonical_symmetric_pose
+def test_canonical_pose_is_the_equivalent_orientation_nearest_the_world_axes():
+    """Brute force with scipy: of all q * g (g in the group), the one with the smallest rotation angle."""
+    from scipy.spatial.transform import Rotation
+
+    from gtn_torch.geometry.symmetry import canonical_symmetric_pose, symmetry_rotations
 
     rng = np.random.default_rng(3)
     poses = torch.tensor([rand_pose(rng) for _ in range(200)], dtype=torch.float64)
     for group in ("cube", "square_z"):
-        torch.testing.assert_close(canonical_pose(poses, group), canonical_symmetric_pose(poses, group))
+        G = Rotation.from_matrix(symmetry_rotations(group).numpy())
+        got = canonical_symmetric_pose(poses, group)
+        for pose, c in zip(poses.numpy(), got.numpy()):
+            candidates = Rotation.from_quat(pose[3:], scalar_first=True) * G
+            best = candidates[int(np.argmin(candidates.magnitude()))]
+            assert (best.inv() * Rotation.from_quat(c[3:], scalar_first=True)).magnitude() < 1e-9
+            np.testing.assert_allclose(c[:3], pose[:3])
 
 
 def test_symmetric_object_features_ignore_the_symmetry():

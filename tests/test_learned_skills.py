@@ -79,7 +79,8 @@ def test_symmetric_frames_are_canonical():
     """All 24 recorded orientations of one cube pose (and 4 of a square cap) give one frame."""
     from scipy.spatial.transform import Rotation
 
-    from gtn_torch.skills.library import _symmetry_rotations, canonical_symmetric_pose
+    from gtn_torch.geometry.symmetry import canonical_symmetric_pose
+    from gtn_torch.geometry.symmetry import symmetry_rotations as _symmetry_rotations
 
     q = torch.tensor(Rotation.from_euler("xyz", [0.1, -0.05, 0.3]).as_quat(scalar_first=True))
     for group, n in (("cube", 24), ("square_z", 4)):

@@ -20,7 +20,7 @@ relative frame built from its recorded orientation mixes them: a box lying on an
 ``R_box^T (p_bin - p_box)`` by 90 deg and the wall it stands at is lost. With ``object_symmetries``
 (object -> group; :meth:`RelativeFrameChain` and :meth:`EdgeFeature.for_skills` take
 ``canonical_symmetric=True`` to collect them from the skills) every such pose is replaced by its
-canonical equivalent (:func:`gtn_torch.skills.library.canonical_symmetric_pose`, the same
+canonical equivalent (:func:`gtn_torch.geometry.symmetry.canonical_symmetric_pose`, the same
 canonicalisation as the skill models) before any relative transform is taken. Facts (e.g. which face
 the barcode is on) still carry what the orientation told.
 
@@ -47,17 +47,15 @@ from typing import Any
 
 import torch
 from pytorch_kinematics.transforms import (
-    matrix_to_quaternion,
     quaternion_apply,
     quaternion_invert,
     quaternion_raw_multiply,
     quaternion_to_axis_angle,
-    quaternion_to_matrix,
     standardize_quaternion,
 )
 
 from gtn_torch.errors import GtnInputError
-from gtn_torch.skills.library import _symmetry_rotations
+from gtn_torch.geometry.symmetry import canonical_symmetric_pose
 from gtn_torch.skills.spec import SYMMETRY_GROUPS, SkillSpec
 from gtn_torch.state import State
 
@@ -240,31 +238,11 @@ def _check_symmetries(object_symmetries: Mapping[str, str] | None) -> dict[str, 
     return out
 
 
-_GROUPS: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}
-
-
-def canonical_pose(pose: torch.Tensor, group: str) -> torch.Tensor:
-    """(..., 7) the pose with the equivalent orientation closest to the world axes.
-
-    Same result as :func:`gtn_torch.skills.library.canonical_symmetric_pose` (argmax over the group of
-    ``trace(R G_i)``), with the group's matrices and quaternions computed once: this runs on every
-    decision.
-    """
-    if group not in _GROUPS:
-        G = _symmetry_rotations(group)  # (G, 3, 3)
-        _GROUPS[group] = (G.transpose(-1, -2).contiguous(), matrix_to_quaternion(G))
-    Gt, qG = _GROUPS[group]
-    R = quaternion_to_matrix(pose[..., 3:])  # (..., 3, 3)
-    best = (R[..., None, :, :] * Gt).sum((-1, -2)).argmax(-1)  # trace(R G_i) = sum(R * G_i^T)
-    q = standardize_quaternion(quaternion_raw_multiply(pose[..., 3:], qG[best]))
-    return torch.cat([pose[..., :3], q], -1)
-
-
 def object_pose(state: State, name: str, object_symmetries: Mapping[str, str]) -> torch.Tensor:
     """(7,) pose of object ``name``; canonical (see module docstring) if it has a symmetry group."""
     pose = state.object_pose(name)
     group = object_symmetries.get(name)
-    return pose if group is None else canonical_pose(pose, group)
+    return pose if group is None else canonical_symmetric_pose(pose, group)
 
 
 def _check_state(state: Any, name: str) -> State:

@@ -20,13 +20,12 @@ import torch
 from gtn_torch.backends.base import ReferenceTrajectory
 from gtn_torch.errors import GtnInputError, ModelFormatError
 from gtn_torch.geometry.quaternion import (
-    matrix_to_quat,
     quat_apply,
     quat_canonical,
     quat_inverse,
     quat_multiply,
-    quat_to_matrix,
 )
+from gtn_torch.geometry.symmetry import canonical_symmetric_pose
 from gtn_torch.skills.demos import SkillDemo, frames_from_state
 from gtn_torch.skills.io import load_model, save_model
 from gtn_torch.skills.retrieval import Retrieval, retrieve
@@ -60,48 +59,6 @@ CARRY_ROTATION_MAX_SPREAD_RAD = 0.2
 # positions (rotation_control_cost 1e-4 vs control_cost 1e-5). Sweep over seeds 1000-1039 (tasks solved
 # bin_sorting / assembly): vel_weight 0: 19 / 26, 3: 34 / 30, 10: 33 / 32, 3 + rotation cost: 34 / 32.
 DEFAULT_RETRIEVAL: dict[str, Any] = {"vel_weight": 3.0, "rotation_control_cost": 1e-4}
-
-
-def _symmetry_rotations(group: str) -> torch.Tensor:
-    """(G, 3, 3) the proper rotations of a symmetry group of ``SkillSpec.object_symmetries``."""
-    if group == "square_z":
-        c = [(1, 0), (0, 1), (-1, 0), (0, -1)]
-        return torch.tensor([[[a, -b, 0], [b, a, 0], [0, 0, 1]] for a, b in c], dtype=torch.float64)
-    # cube: every signed permutation matrix with determinant +1 (24)
-    import itertools
-
-    mats = []
-    for perm in itertools.permutations(range(3)):
-        for signs in itertools.product((1.0, -1.0), repeat=3):
-            M = torch.zeros(3, 3, dtype=torch.float64)
-            for i, j in enumerate(perm):
-                M[i, j] = signs[i]
-            if torch.linalg.det(M) > 0:
-                mats.append(M)
-    return torch.stack(mats)
-
-
-def canonical_symmetric_pose(pose: torch.Tensor, group: str) -> torch.Tensor:
-    """The pose of a symmetric object with the equivalent orientation closest to the world axes.
-
-    An object invariant under the rotations ``G`` of ``group`` (in its own frame) has the orientations
-    ``R G_i``, all physically the same; the one maximising ``trace(R G_i)`` (smallest angle to the
-    identity) is chosen, so e.g. a cube's frame always has its z axis nearest to world up and its yaw in
-    about [-45, 45) deg. Without this a learned object frame mixes demos whose recorded orientations
-    differ by a symmetry, and its Gaussians point beside the object.
-
-    Args:
-        pose: (..., 7) poses; group: ``"cube"`` or ``"square_z"``.
-
-    Returns:
-        (..., 7) the same positions with canonical orientations (``w >= 0``).
-    """
-    G = _symmetry_rotations(group)  # (G, 3, 3)
-    R = quat_to_matrix(pose[..., 3:])  # (..., 3, 3)
-    RG = R[..., None, :, :] @ G  # (..., G, 3, 3)
-    best = RG.diagonal(dim1=-2, dim2=-1).sum(-1).argmax(-1)  # (...)
-    qg = matrix_to_quat(G)[best]  # (..., 4)
-    return torch.cat([pose[..., :3], quat_canonical(quat_multiply(pose[..., 3:], qg))], -1)
 
 
 def skill_frames(state: State, spec: SkillSpec, goal: State | None = None) -> torch.Tensor:

@@ -6,8 +6,7 @@ import dataclasses
 import json
 
 from gtn_torch.errors import GtnInputError
-
-SYMMETRY_GROUPS = ("cube", "square_z")
+from gtn_torch.geometry.symmetry import SYMMETRY_GROUPS
 
 
 @dataclasses.dataclass(frozen=True)
