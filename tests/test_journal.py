@@ -26,7 +26,7 @@ sys.path.insert(0, {str(TESTS)!r})
 from test_coordinator import ToyApp, make_coordinator
 from gtn_torch.coordination import Journal, SimulatedOperator
 app = ToyApp()
-slow = lambda skill, branch, state, goal=None: (time.sleep(0.03), app.execute(skill, branch, state))[1]
+slow = lambda skill, branch, state, goal=None: (time.sleep(0.1), app.execute(skill, branch, state))[1]
 coord = make_coordinator(app, SimulatedOperator(app), journal=Journal(sys.argv[1]))
 coord.execute_skill = slow
 for seed in range({N_EPISODES}):
@@ -94,11 +94,12 @@ def test_sigkill_mid_run_then_resume_loses_nothing(tmp_path):
     journal = killed_dir / "journal.jsonl"
     deadline = time.monotonic() + 120
     try:
-        # kill in the middle of an episode: after some answers, before the end
+        # kill in the middle of an episode: right after an answer, which a 100 ms skill execution follows
+        # (after a "stop" line the episode_end line follows at once: killing there is a race)
         while time.monotonic() < deadline:
             lines = read_journal(journal) if journal.exists() else []
             ends = [r for r in lines if r["kind"] == "episode_end"]
-            if len(ends) >= 3 and lines[-1]["kind"] != "episode_end":
+            if len(ends) >= 3 and lines[-1]["kind"] in ("skill", "branch"):
                 break
             assert proc.poll() is None, proc.stderr.read().decode()
             time.sleep(0.005)
