@@ -54,6 +54,24 @@ class Operator(abc.ABC):
     def on_step(self, episode: int, step: int) -> None:  # noqa: B027 - optional hook
         """Told before each step (replay and terminal operators use it)."""
 
+    def notify(self, event: str, **info: Any) -> None:  # noqa: B027 - optional hook
+        """Told what happens around the questions, so a console can explain; ignored by default.
+
+        Events and their keyword arguments (all plain values):
+
+        * ``"phase"``: ``phase`` (``"learning"`` | ``"test"``), ``n_episodes``.
+        * ``"query"``: sent right before ``choose_skill`` / ``choose_branch``: ``phase``, ``episode``,
+          ``step``, ``kind`` (``"skill"`` | ``"branch"``), ``node`` (the network node asking, for a
+          skill), ``skill`` (for a branch), ``reason`` (``no_edges | low_confidence | few_samples |
+          novel``), ``candidates`` ({name: probability}), ``bound`` (the confidence bound),
+          ``explanation`` ({feature name: contribution} or None), ``state``, ``goal``.
+        * ``"decision"``: an autonomous (confident) choice: same keys as ``"query"`` plus ``choice``
+          and ``confidence``; ``reason`` is ``"confident"`` or ``"single_branch"``.
+        * ``"outcome"``: after a skill ran: ``phase``, ``episode``, ``step``, ``skill``, ``branch``,
+          ``aborted``, ``effect_reached`` (bool or None when unknown).
+        * ``"episode_end"``: ``phase``, ``episode``, ``success``, ``reason``, ``n_steps``.
+        """
+
 
 # --------------------------------------------------------------------- simulated
 class SimulatedOperator(Operator):
