@@ -100,6 +100,9 @@ class StepRecord:
     decision_time_s: float = 0.0
     refit_time_s: float = 0.0
     execution_aborted: bool = False
+    # autonomous (test) mode: the operator is not consulted; these say the decision *would* have asked
+    edge_would_ask: bool = False
+    branch_would_ask: bool = False
 
     @property
     def lowest_confidence(self) -> float:
@@ -123,6 +126,8 @@ class EpisodeResult:
     confident_wrong_branches: int = 0
     wrong_skill_answers: int = 0
     wrong_branch_answers: int = 0
+    would_ask_network: int = 0  # autonomous mode: decisions below the bound (or novel) that went ahead
+    would_ask_branch: int = 0
     plan: list[tuple[str, str | None]] = dataclasses.field(default_factory=list)
     # method-specific numbers (e.g. TMP search time and rollouts, MAN rules fired); plain JSON values
     info: dict[str, Any] = dataclasses.field(default_factory=dict)

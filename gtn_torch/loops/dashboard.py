@@ -66,6 +66,12 @@ def episode_metrics(result: EpisodeResult, prefix: str) -> dict[str, float]:
     return metrics
 
 
+def log_episode(writer: SummaryWriter, result: EpisodeResult, phase: str, step: int) -> None:
+    """Write everything about one execution of ``phase`` ("train" or "test") at x = ``step``."""
+    for tag, value in episode_metrics(result, phase).items():
+        writer.add_scalar(tag, value, global_step=step)
+
+
 def summary_table(results: Sequence[EpisodeResult], block: int = 5) -> list[dict[str, float]]:
     """Per block of ``block`` executions: inputs (network, branch), lowest confidence, success rate."""
     rows = []

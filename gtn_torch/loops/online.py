@@ -22,7 +22,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from gtn_torch.backends.base import Backend, TaskInstance
 from gtn_torch.coordination.coordinator import Coordinator, EpisodeResult
-from gtn_torch.loops.dashboard import episode_metrics, summary_table, write_layout
+from gtn_torch.loops.dashboard import log_episode, summary_table, write_layout
 
 
 @dataclasses.dataclass
@@ -140,7 +140,7 @@ class OnlineLearningLoop:
             for index in range(first, cfg.n_train):
                 result = self._episode(self.sample_instance(cfg.train_seed + index), index)
                 train.append(result)
-                self.fabric.log_dict(episode_metrics(result, "train"), step=index)
+                log_episode(self.writer, result, "train", index)
                 if cfg.figure_every and (index + 1) % cfg.figure_every == 0:
                     self._draw_network(index)
                 progress.update(
@@ -156,7 +156,7 @@ class OnlineLearningLoop:
             for index in range(cfg.n_test):
                 result = self._episode(self.sample_instance(cfg.test_seed + index), index)
                 test.append(result)
-                self.fabric.log_dict(episode_metrics(result, "test"), step=index)
+                log_episode(self.writer, result, "test", index)
                 progress.update(bar, advance=1, info=f"ok={result.success}")
             self._freeze(False)
         summary = self._summary(train, test, time.perf_counter() - t0)
