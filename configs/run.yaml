@@ -4,21 +4,23 @@ defaults:
   - _self_
   - task: bin_sorting
   - features: relative
-  - selector: logistic
+  - selector/branch: logistic
+  - selector/edge: logistic
+  - protocol: default
   - operator: simulated
   - backend: mujoco
   - logger: tensorboard
   - method: gtn           # after features/selector: a method may override them
   - experiment: null      # last: an experiment file overrides everything above
 
-seed: 0
+seed: 0                   # tuning range: 0-9999; report range: >= 10000 (configs/protocol)
 threads: 1                # torch threads: these are small matrices, one thread avoids spin overhead
 out_dir: ${hydra:runtime.output_dir}
 
 skills:
   executor: learned        # learned (the paper) | expert (scripted skills: isolates coordination)
   demos_per_branch: 2
-  demo_seed: 0
+  demo_seed: ${seed}       # each seed records its own demonstrations
   cache_dir: ${oc.env:GTN_CACHE,${hydra:runtime.cwd}/data_cache}
   fit: {max_iter: 50, reg: 1.0e-5, shrinkage: 0.5}
   retrieval: {}
@@ -36,5 +38,12 @@ loop:
   n_test: 20
   train_seed: 0
   test_seed: 100000
+  test_mode: autonomous   # autonomous (no operator: the headline) | assisted (operator answers, reported apart)
+  block: 5
   figure_every: 5
   progress: true
+
+fabric:                   # lightning.fabric.Fabric; the skill models and selectors are float64 throughout
+  accelerator: cpu
+  devices: 1
+  precision: 32-true

@@ -20,6 +20,7 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.utils import instantiate
+from lightning.fabric import Fabric
 from omegaconf import DictConfig, OmegaConf
 from rich.console import Console
 from rich.table import Table
@@ -59,7 +60,7 @@ def run(cfg: DictConfig) -> dict:
     execute = SkillExecutor(backend, app, library, cfg.skills.executor)
     branch_feature = instantiate(cfg.features.branch)(skills=app.skills, facts=facts)
     edge_feature = instantiate(cfg.features.edge)(skills=app.skills, facts=facts)
-    selector_factory = instantiate(cfg.selector.branch)(library=library)
+    selector_factory = instantiate(cfg.selector.branch)(library=library, branch_feature=branch_feature)
     # Every method's factory takes these same pieces (see gtn_torch.pipeline's policies).
     policy = instantiate(cfg.method.policy)(
         app=app,
@@ -71,7 +72,8 @@ def run(cfg: DictConfig) -> dict:
         branch_feature=branch_feature,
         edge_feature=edge_feature,
         branch_selector_factory=selector_factory,
-        edge_selector_params=OmegaConf.to_container(cfg.selector.edge_params, resolve=True),
+        edge_selector_type=cfg.selector.edge.selector_type,
+        edge_selector_params=OmegaConf.to_container(cfg.selector.edge.params, resolve=True),
         coordinator_config=CoordinatorConfig(**OmegaConf.to_container(cfg.coordinator, resolve=True)),
         journal_dir=out_dir / "journal",
     )
@@ -80,22 +82,21 @@ def run(cfg: DictConfig) -> dict:
     loop_cfg = OmegaConf.to_container(cfg.loop, resolve=True)
     loop_cfg["train_seed"] += seed_offset
     loop_cfg["test_seed"] += seed_offset
+    loggers = [instantiate(logger) for logger in cfg.logger.loggers.values()]
+    fabric = Fabric(**OmegaConf.to_container(cfg.fabric, resolve=True), loggers=loggers)
     loop = OnlineLearningLoop(
         policy,
         app.sample_instance,
         backend,
-        cfg.logger.root_dir,
-        LoopConfig(**loop_cfg),
-        hparams={
-            "task": cfg.task.name,
-            "method": cfg.method.name,
-            "seed": int(cfg.seed),
-            "operator": str(cfg.operator._target_).rsplit(".", 1)[-1],
-            "executor": cfg.skills.executor,
-        },
+        config=LoopConfig(**loop_cfg),
+        hparams=run_hparams(cfg),
         skill_executor=execute,
         extra_figures=(lambda c: {"selectors/branch_regions": branch_selector_regions(c, starts)})
         if hasattr(policy, "branch_selectors") else None,
+        fabric=fabric,
+        seed=int(cfg.seed),
+        record_path=out_dir / "episodes.jsonl",
+        journal_path=out_dir / "journal" / "journal.jsonl",
     )
     result = loop.run()
     summary = dict(result.summary)
@@ -103,6 +104,9 @@ def run(cfg: DictConfig) -> dict:
         task=cfg.task.name,
         method=cfg.method.name,
         seed=int(cfg.seed),
+        demo_seed=int(cfg.skills.demo_seed),
+        seed_range=seed_range(cfg),
+        executor=cfg.skills.executor,
         skill_fit_s=skill_fit_s,
         demos=len(demos),
         demo_file=str(demo_path),
@@ -117,6 +121,37 @@ def run(cfg: DictConfig) -> dict:
     fig.savefig(out_dir / "inputs_per_block.png")
     (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
     return summary
+
+
+def seed_range(cfg: DictConfig) -> str:
+    """``report`` when the run and demonstration seeds are both in the protocol's report range."""
+    low = int(cfg.protocol.report_seed_min)
+    return "report" if int(cfg.seed) >= low and int(cfg.skills.demo_seed) >= low else "tuning"
+
+
+def run_hparams(cfg: DictConfig) -> dict:
+    """The settings that matter for comparing runs (TensorBoard's HParams tab)."""
+    edge = OmegaConf.to_container(cfg.selector.edge.params, resolve=True)
+    return {
+        "task": cfg.task.name,
+        "method": cfg.method.name,
+        "seed": int(cfg.seed),
+        "demo_seed": int(cfg.skills.demo_seed),
+        "operator": str(cfg.operator._target_).rsplit(".", 1)[-1],
+        "executor": cfg.skills.executor,
+        "features": str(cfg.features.branch._target_).rsplit(".", 1)[-1],
+        "branch_selector": str(cfg.selector.branch._target_).rsplit(".", 1)[-1],
+        "edge_selector": cfg.selector.edge.selector_type,
+        "l2": float(edge.get("l2", float("nan"))),
+        "rho_edge": float(cfg.coordinator.rho_edge),
+        "rho_branch": float(cfg.coordinator.rho_branch),
+        "novelty_threshold": -1.0 if cfg.coordinator.novelty_threshold is None else float(
+            cfg.coordinator.novelty_threshold),
+        "n_train": int(cfg.loop.n_train),
+        "n_test": int(cfg.loop.n_test),
+        "test_mode": cfg.loop.test_mode,
+        "demos_per_branch": int(cfg.skills.demos_per_branch),
+    }
 
 
 def json_safe(value):
@@ -145,12 +180,25 @@ def print_summary(summary: dict) -> None:
             f"{b['success']:.0%}",
         )
     console.print(table)
+    if summary["test_mode"] == "autonomous":
+        test = (
+            f"test autonomous success {summary['test_autonomous_success']:.0%} over {summary['n_test']} problems "
+            f"(would have asked {summary['test_would_ask']} times, {summary['test_would_ask_per_problem']:.2f} per "
+            f"problem; confident but wrong {summary['test_confident_wrong']})"
+        )
+    else:
+        test = (
+            f"test ASSISTED success {summary['test_assisted_success']:.0%} (the operator answered "
+            f"{summary['test_would_ask']} times: not autonomous)"
+        )
+    console.print(test)
     console.print(
-        f"human inputs {summary['human_inputs']} (last 5: {summary['human_inputs_last5']}), "
-        f"test task success {summary['test_task_success']:.0%} (needs a human: {summary['test_needs_human']}), "
-        f"decision {summary['decision_ms']:.1f} ms (p95 {summary['decision_ms_p95']:.1f}), "
-        f"refit {summary['refit_ms']:.1f} ms, skills learned in {summary['skill_fit_s']:.2f} s, "
-        f"test skill success {summary['test_skill_success']:.0%}, solution {summary['solution_ms']:.1f} ms"
+        f"learning: human inputs {summary['human_inputs']} over {summary['n_train']} executions (executions "
+        f"{summary['last_block']}: {summary['human_inputs_last5']}), confident but wrong "
+        f"{summary['train_confident_wrong']}; decision {summary['decision_ms']:.1f} ms (p95 "
+        f"{summary['decision_ms_p95']:.1f}), refit {summary['refit_ms_median']:.1f} ms (max "
+        f"{summary['refit_ms_max']:.1f}), skills learned in {summary['skill_fit_s']:.2f} s, test skill success "
+        f"{summary['test_skill_success']:.0%}, solution {1e3 * summary['solution_s_per_task']:.0f} ms per task"
     )
     console.print(f"why the robot asked: {summary['query_reasons']}")
     console.print(f"TensorBoard: tensorboard --logdir {summary['logdir']}")
@@ -161,7 +209,8 @@ def main(cfg: DictConfig) -> float:
     summary = run(cfg)
     print_summary(summary)
     print(json.dumps(json_safe({k: v for k, v in summary.items() if k not in ("blocks", "query_reasons")})))
-    return float(summary["test_task_success"])
+    headline = summary["test_autonomous_success"] if summary["test_mode"] == "autonomous" else math.nan
+    return float(headline)
 
 
 if __name__ == "__main__":

@@ -102,6 +102,7 @@ class SkillExecutor:
         retrieval_s = time.perf_counter() - t0
         outcome = self.backend.execute(reference)
         effect = bool(self.app.skill_effect_reached(skill, branch, state, outcome.final_state))
+        outcome.info["effect_reached"] = effect
         self.records.append(
             {
                 "phase": self.phase,
@@ -140,7 +141,9 @@ def safe_ground_truth(app: Application) -> Callable[[State, State], tuple[str, s
     return truth
 
 
-def logistic_selector_factory(library: SkillLibrary | None = None, **params: Any) -> Callable[[SkillSpec], Selector]:
+def logistic_selector_factory(
+    library: SkillLibrary | None = None, branch_feature: FeatureExtractor | None = None, **params: Any
+) -> Callable[[SkillSpec], Selector]:
     """``spec -> LogisticSelector`` over the skill's branches (the paper's branch selector)."""
     from gtn_torch.selectors.logistic import LogisticSelector
 
@@ -148,18 +151,30 @@ def logistic_selector_factory(library: SkillLibrary | None = None, **params: Any
 
 
 def precondition_selector_factory(
-    library: SkillLibrary | None = None, **params: Any
+    library: SkillLibrary | None = None, branch_feature: FeatureExtractor | None = None, **params: Any
 ) -> Callable[[SkillSpec], Selector]:
-    """``spec -> GaussianPreconditionSelector``: each branch's first-component likelihood (TPH)."""
+    """``spec -> GaussianPreconditionSelector``: each branch's first-component likelihood (TPH).
+
+    With ``branch_feature`` the selector applies the shared novelty rule to ``v(state)``, as GTN's does.
+    """
     if library is None:
         raise GtnInputError("the precondition (TPH) branch selector needs the learned SkillLibrary")
 
     def make(spec: SkillSpec) -> Selector:
-        return GaussianPreconditionSelector(
-            spec.branches, loglik_fn=lambda state: library.branch_start_loglik(spec.name, state), **params
-        )
+        return GaussianPreconditionSelector(spec.branches, **precondition_callables(library, branch_feature, spec),
+                                            **params)
 
     return make
+
+
+def precondition_callables(
+    library: SkillLibrary, branch_feature: FeatureExtractor | None, spec: SkillSpec
+) -> dict[str, Callable]:
+    """The non-JSON constructor arguments of a TPH selector (also needed to rebuild one on resume)."""
+    out: dict[str, Callable] = {"loglik_fn": lambda state: library.branch_start_loglik(spec.name, state)}
+    if branch_feature is not None:
+        out["feature_fn"] = lambda state: branch_feature(state, spec)
+    return out
 
 
 def build_coordinator(
@@ -171,6 +186,7 @@ def build_coordinator(
     edge_feature: FeatureExtractor,
     branch_selector_factory: Callable[[SkillSpec], Selector],
     edge_selector_params: Mapping[str, Any] | None = None,
+    edge_selector_type: str = "LogisticSelector",
     config: CoordinatorConfig | None = None,
     journal_dir: str | Path | None = None,
     resume_if_possible: bool = True,
@@ -185,13 +201,18 @@ def build_coordinator(
         kwargs = {}
         probe = branch_selector_factory(next(iter(app.skills.values())))
         if isinstance(probe, GaussianPreconditionSelector):
-            kwargs = {n: {"loglik_fn": branch_selector_factory(s).loglik_fn} for n, s in app.skills.items()}
+            kwargs = {}
+            for name, spec in app.skills.items():
+                made = branch_selector_factory(spec)
+                kwargs[name] = {"loglik_fn": made.loglik_fn, "feature_fn": made.feature_fn}
         state = resume(journal_dir, selector_kwargs=kwargs)
         gtn, selectors, journal = state.gtn, state.branch_selectors, state.journal
         log.info("resumed from %s: %d journal lines replayed", journal_dir, state.replayed)
         episodes_done = len(state.episodes_completed)
     else:
-        gtn = GeometricTaskNetwork(edge_feature, selector_params=dict(edge_selector_params or {}))
+        gtn = GeometricTaskNetwork(
+            edge_feature, selector_type=edge_selector_type, selector_params=dict(edge_selector_params or {})
+        )
         selectors = build_branch_selectors(
             app.skills, start_states_by_skill(demos), branch_feature, branch_selector_factory
         )
@@ -241,6 +262,7 @@ def gtn_policy(
     edge_feature: FeatureExtractor,
     branch_selector_factory: Callable[[SkillSpec], Selector],
     edge_selector_params: Mapping[str, Any] | None = None,
+    edge_selector_type: str = "LogisticSelector",
     coordinator_config: CoordinatorConfig | None = None,
     journal_dir: str | Path | None = None,
     **_unused: Any,
@@ -255,6 +277,7 @@ def gtn_policy(
         edge_feature,
         branch_selector_factory,
         edge_selector_params=edge_selector_params,
+        edge_selector_type=edge_selector_type,
         config=coordinator_config,
         journal_dir=journal_dir,
     )

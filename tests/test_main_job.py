@@ -42,6 +42,10 @@ def test_every_method_is_a_config_swap(tmp_path, task, method):
     assert feature_target.endswith("full_state") == (method == "ful")
     assert selector_target.endswith("precondition_selector_factory") == (method == "tph")
     OmegaConf.to_container(cfg.task, resolve=True)
+    gtn = make_cfg(tmp_path, tmp_path, [f"task={task}", "method=gtn"])
+    if method in ("ful", "tph"):  # an ablation changes one thing: edge selectors, bounds and novelty stay GTN's
+        assert cfg.selector.edge == gtn.selector.edge and cfg.coordinator == gtn.coordinator
+    assert cfg.skills.demo_seed == cfg.seed  # each seed records its own demonstrations
 
 
 def event_tags(logdir: str) -> dict[str, list]:
@@ -76,7 +80,7 @@ def test_end_to_end_bin_sorting_queries_fall_and_dashboard_is_written(tmp_path, 
         "train/success",
         "time/decision_ms",
         "test/success",
-        "test/task_success",
+        "test/autonomous_success",
     ):
         assert tag in tags["scalars"], tag
     assert "network/figure" in tags["images"] and "selectors/branch_regions" in tags["images"]
@@ -95,8 +99,10 @@ def test_end_to_end_assembly_with_learned_skills_runs(tmp_path, demo_cache):
     summary = main_job.run(cfg)
     assert summary["human_inputs"] > 0  # an empty network must ask
     assert (tmp_path / "skills" / "library.json").exists()
-    for key in ("human_inputs", "human_inputs_last5", "test_task_success", "decision_ms", "refit_ms", "logdir"):
+    for key in ("human_inputs", "human_inputs_last5", "test_autonomous_success", "test_would_ask",
+                "test_confident_wrong", "decision_ms", "refit_ms_median", "refit_ms_max", "demo_seed", "logdir"):
         assert key in summary
+    assert "test_task_success" not in summary  # success with a human's help is never called task success
 
 
 def test_custom_training_script_uses_modules_without_hydra(demo_cache, capsys):
@@ -121,18 +127,41 @@ def test_custom_training_script_uses_modules_without_hydra(demo_cache, capsys):
     assert "digraph" in capsys.readouterr().out
 
 
-def test_main_job_resumes_from_its_journal(tmp_path, demo_cache):
-    """A second run in the same directory continues from the checkpoint + journal of the first."""
+def test_killed_main_job_resumes_and_its_summary_covers_the_whole_run(tmp_path, demo_cache):
+    """SIGKILL the main job mid-learning, resume it in the same directory: nothing taught is lost, and the
+    summary counts every human input of the run (the journal's), not only those after the resume."""
+    import os
+    import signal
+    import subprocess
+    import time
+
     from gtn_torch.coordination.journal import read_journal
 
-    common = ["task=bin_sorting", "skills.executor=expert", "skills.demos_per_branch=1", "loop.n_test=0",
-              "loop.figure_every=0"]
-    first = main_job.run(make_cfg(tmp_path, demo_cache, [*common, "loop.n_train=2"]))
-    lines_first = read_journal(tmp_path / "journal" / "journal.jsonl")
-    second = main_job.run(make_cfg(tmp_path, demo_cache, [*common, "loop.n_train=4"]))
-    lines_second = read_journal(tmp_path / "journal" / "journal.jsonl")
-    assert lines_second[: len(lines_first)] == lines_first  # nothing taught is lost or rewritten
-    episodes = {r["episode"] for r in lines_second if r.get("kind") == "episode_end"}
-    assert episodes == {0, 1, 2, 3}  # the second run did executions 3 and 4 only
-    assert first["human_inputs"] > 0  # the first run was taught something that had to survive
-    assert second["train_task_success"] == 1.0
+    run_dir = tmp_path / "run"
+    journal = run_dir / "journal" / "journal.jsonl"
+    command = [
+        sys.executable, str(ROOT / "experiments" / "run.py"), f"hydra.run.dir={run_dir}",
+        "task=bin_sorting", "skills.executor=expert", "skills.demos_per_branch=1", "loop.n_train=6",
+        "loop.n_test=1", "loop.figure_every=0", "loop.progress=false", f"skills.cache_dir={demo_cache}",
+    ]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    child = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and child.poll() is None:
+        lines = read_journal(journal) if journal.exists() else []
+        if sum(r.get("kind") == "episode_end" for r in lines) >= 2:
+            break
+        time.sleep(0.05)
+    assert child.poll() is None, "the job ended before it could be killed"
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    before = read_journal(journal)
+    assert not (run_dir / "summary.json").exists()
+    subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300)
+    after = read_journal(journal)
+    assert after[: len(before)] == before  # nothing taught is lost or rewritten
+    summary = json.loads((run_dir / "summary.json").read_text())
+    taught = [r for r in after if r.get("human") and r.get("learn")]
+    assert summary["human_inputs"] == len(taught) > 0
+    assert summary["n_train"] == 6 and len(summary["blocks"]) == 2
+    assert sum(b["inputs_network"] + b["inputs_branch"] for b in summary["blocks"]) == len(taught)

@@ -1,7 +1,8 @@
 # @package _global_
-# TPH: as GTN, but branches are chosen by Gaussian preconditions of the skill models.
+# TPH: as GTN, but branches are chosen by Gaussian preconditions of the skill models; everything else
+# (edge selectors, bounds, novelty rule) is GTN's.
 defaults:
-  - override /selector: precondition
+  - override /selector/branch: precondition
 method:
   name: tph
   policy:

@@ -383,5 +383,9 @@ class TmpPlanner:
             "searches": [s.to_info() for s in searches],
             "time_budget_s": self.time_budget_s,
             "max_depth": self.max_depth,
+            # the time from the observed state to a plan; a search that found none counts at its budget
+            "solution_time_s": sum(
+                s.search_time_s if s.plan is not None else max(s.search_time_s, self.time_budget_s) for s in searches
+            ),
         }
         return res

@@ -15,9 +15,13 @@ Beyond the paper (algorithm.md §5, "known gap"):
 * counts kept apart: network / branch queries, corrections, confident-but-wrong decisions
   (against ``ground_truth`` when available), wrong operator answers.
 
-``frozen=True`` (test phase): nothing is learned; a decision that would query counts as "needs a
-human" (``network_queries`` / ``branch_queries`` of a frozen result) and is answered by the
-operator so the run can go on.
+Test phase, ``frozen=True``: nothing is learned. With ``autonomous=True`` (the default test mode,
+the paper's "full autonomy") nobody is asked: every decision acts on the selector's most probable
+choice, and the decisions that would have asked are counted (``would_ask_*``). With
+``autonomous=False`` (the "assisted" test mode) such decisions are answered by the operator and
+count as queries of a frozen result; its success is never the task success.
+
+Both decisions (next skill, branch) go through one step, :meth:`Coordinator._decide`.
 """
 
 from __future__ import annotations
@@ -53,6 +57,8 @@ class CoordinatorConfig:
         min_samples: a selector with fewer samples asks even when confident (0 disables; the paper: 0).
         novelty_threshold: ask when :meth:`Selector.novelty` exceeds it (None disables; the paper: None).
         frozen: test phase, no learning.
+        autonomous: nobody is asked: a decision that would query acts on the selector's own best
+            choice and is counted as "would ask" (the test phase's default; the paper's "full autonomy").
         learn_stop: when the task is solved, add the sample ``(h(s_G, s_G), stop)`` to the last node
             (the plan's final triple, eq. 7) without asking.
         checkpoint_every: write a checkpoint every this many episodes (with a journal).
@@ -64,6 +70,7 @@ class CoordinatorConfig:
     min_samples: int = 0
     novelty_threshold: float | None = None
     frozen: bool = False
+    autonomous: bool = False
     learn_stop: bool = True
     checkpoint_every: int = 1
 
@@ -74,6 +81,24 @@ class CoordinatorConfig:
                 raise GtnInputError(f"{name}: expected a confidence bound in [0, 1), got {v}")
         if self.max_steps < 1:
             raise GtnInputError(f"max_steps: expected >= 1, got {self.max_steps}")
+
+
+@dataclasses.dataclass
+class Decision:
+    """The outcome of one decision step (a next skill or a branch); see :meth:`Coordinator._decide`."""
+
+    kind: str  # "skill" | "branch"
+    choice: str | None  # None: no candidate at all (autonomous mode at a node without edges)
+    confidence: float  # probability of the selector's own best candidate (0.0 without candidates)
+    reason: str  # confident | single_branch | no_edges | low_confidence | few_samples | novel
+    novelty: float
+    queried: bool = False  # the operator answered
+    would_ask: bool = False  # autonomous mode: below the bound (or novel), acted on anyway
+    corrected: bool = False  # the operator overrode a confident choice
+    correct: bool | None = None  # the final choice vs the ground truth (None: unknown)
+    own_correct: bool | None = None  # the selector's own best choice vs the ground truth
+    decision_s: float = 0.0
+    refit_s: float = 0.0
 
 
 @dataclasses.dataclass
@@ -128,6 +153,7 @@ class EpisodeResult:
     wrong_branch_answers: int = 0
     would_ask_network: int = 0  # autonomous mode: decisions below the bound (or novel) that went ahead
     would_ask_branch: int = 0
+    wrong_would_ask: int = 0  # autonomous mode: would-ask decisions whose choice differs from the truth
     plan: list[tuple[str, str | None]] = dataclasses.field(default_factory=list)
     # method-specific numbers (e.g. TMP search time and rollouts, MAN rules fired); plain JSON values
     info: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -304,14 +330,103 @@ class Coordinator:
             )
         return answer
 
+    # ------------------------------------------------------------- decision
+    def _decide(
+        self,
+        kind: str,
+        selector: Selector | None,
+        probs: Mapping[str, float],
+        x: Any,
+        rho: float,
+        truth: str | None,
+        ctx: dict[str, Any],
+        ask: Callable[[], str],
+        correct: Callable[[str], str | None],
+        teach: Callable[[str, str], float],
+    ) -> Decision:
+        """One decision of Alg. 1, the same for the next skill (ExUpGtn) and for its branch (ExUpBrs).
+
+        Confident (``max rho > bound`` and, beyond the paper, enough samples and not novel): act on the
+        argmax, offer the operator the correction channel. Not confident: in learning and assisted modes
+        ask the operator (journaled, then learned unless frozen); in autonomous mode act on the argmax
+        anyway and record that the robot *would* have asked. ``teach(journal_kind, answer)`` journals and
+        learns an answer and returns the refit seconds.
+        """
+        t0 = time.perf_counter()
+        if selector is None:  # a skill with one branch: nothing to decide
+            reason, novelty = "single_branch", math.nan
+        else:
+            reason, novelty = self._why_ask(selector, probs, x, rho)
+        choice = max(probs, key=lambda k: probs[k]) if probs else None
+        decision = Decision(
+            kind=kind,
+            choice=choice,
+            confidence=max(probs.values()) if probs else 0.0,
+            reason=reason,
+            novelty=novelty,
+            decision_s=time.perf_counter() - t0,
+        )
+        explanation = self._explain(selector, x) if selector is not None else None
+        event = dict(ctx, kind=kind, reason=reason, candidates=dict(probs), bound=rho, explanation=explanation)
+        if truth is not None and choice is not None:
+            decision.own_correct = choice == truth
+        if reason in ("confident", "single_branch"):
+            self.operator.notify("decision", **event, choice=choice, confidence=decision.confidence)
+            if reason == "confident" and not self.config.autonomous:
+                fix = correct(choice)
+                if fix is not None and fix != choice:
+                    decision.choice, decision.corrected = fix, True
+                    decision.refit_s += teach(f"correct_{kind}", fix)
+        elif self.config.autonomous:
+            decision.would_ask = True
+            self.operator.notify("decision", **event, choice=choice, confidence=decision.confidence)
+        else:
+            self.operator.notify("query", **event)
+            decision.choice, decision.queried = ask(), True
+            decision.refit_s += teach(kind, decision.choice)
+        if truth is not None and decision.choice is not None:
+            decision.correct = decision.choice == truth
+        return decision
+
+    @staticmethod
+    def _explain(selector: Selector, x: Any, top: int = 5) -> dict[str, float] | None:
+        """The largest contributions to the selector's decision, if it can say (``explain(x)``)."""
+        explain = getattr(selector, "explain", None)
+        if explain is None or x is None or isinstance(x, State) or not selector.n_samples:
+            return None
+        contributions = explain(x)
+        ranked = sorted(contributions.items(), key=lambda kv: -abs(kv[1]))[:top]
+        return {k: float(v) for k, v in ranked}
+
+    @staticmethod
+    def _count(res: EpisodeResult, decision: Decision, prefix: str) -> None:
+        """Add one decision to the episode's counts (``prefix`` is ``network`` or ``branch``)."""
+        wrong = decision.correct is False  # the final choice, after any answer
+        plural = "skills" if prefix == "network" else "branches"
+        kind = "skill" if prefix == "network" else "branch"
+        if decision.queried:
+            setattr(res, f"{prefix}_queries", getattr(res, f"{prefix}_queries") + 1)
+            if wrong:
+                setattr(res, f"wrong_{kind}_answers", getattr(res, f"wrong_{kind}_answers") + 1)
+        elif decision.would_ask:
+            setattr(res, f"would_ask_{prefix}", getattr(res, f"would_ask_{prefix}") + 1)
+            if wrong:
+                res.wrong_would_ask += 1
+        elif decision.reason == "confident":
+            if decision.own_correct is False:
+                setattr(res, f"confident_wrong_{plural}", getattr(res, f"confident_wrong_{plural}") + 1)
+            if decision.corrected:
+                setattr(res, f"{kind}_corrections", getattr(res, f"{kind}_corrections") + 1)
+
     # ------------------------------------------------------------- episode
     def run_instance(self, instance: TaskInstance, episode: int | None = None) -> EpisodeResult:
         return self.run_episode(instance.initial, instance.goal, episode)
 
     def run_episode(self, initial: State, goal: State, episode: int | None = None) -> EpisodeResult:
-        """Solve one task ``(initial, goal)`` with the operator in the loop; see the module docstring."""
+        """Solve one task ``(initial, goal)``; see the module docstring."""
         cfg = self.config
         learn = not cfg.frozen
+        phase = "learning" if learn else "test"
         ep = self.episodes_run if episode is None else int(episode)
         res = EpisodeResult(episode=ep, success=False, reason="max_steps", frozen=cfg.frozen, steps=[])
         node, state = START, initial
@@ -320,161 +435,130 @@ class Coordinator:
                 res.reason, res.success = "solved", True
                 if learn and cfg.learn_stop and node != START:
                     h = self.gtn.edge_feature(node, state, goal)
-                    self._journal(
-                        episode=ep,
-                        step=step,
-                        kind="stop",
-                        node=node,
-                        skill=None,
-                        answer=STOP,
-                        features=h,
-                        state=state,
-                        candidates=None,
-                        human=False,
-                        learn=True,
-                    )
+                    self._journal(episode=ep, step=step, kind="stop", node=node, skill=None, answer=STOP,
+                                  features=h, state=state, candidates=None, human=False, learn=True)
                     self.gtn.add_sample(node, h, STOP)
                 break
             if step == cfg.max_steps:
                 break
             self.operator.on_step(ep, step)
             truth = self._truth(state, goal)
-            refit_t = 0.0
+            ctx = dict(phase=phase, episode=ep, step=step, node=node, state=state, goal=goal)
 
             # ---- ExUpGtn: next skill
             t0 = time.perf_counter()
             probs, h = self.gtn.edge_probabilities(node, state, goal)
             if h is None:
                 h = self.gtn.edge_feature(node, state, goal)
-            esel = self.gtn.selector(node)
-            edge_reason, edge_nov = self._why_ask(esel, probs, h, cfg.rho_edge)
-            decision_t = time.perf_counter() - t0
-            edge_conf = max(probs.values()) if probs else 0.0
-            skill_corrected = False
-            if edge_reason != "confident":
-                skill = self._validate_skill(self.operator.choose_skill(state, goal, probs))
-                res.network_queries += 1
-                if truth is not None and skill != truth[0]:
-                    res.wrong_skill_answers += 1
-                refit_t += self._teach_edge(ep, step, "skill", node, skill, h, state, probs, learn)
-            else:
-                skill = max(probs, key=lambda k: probs[k])
-                if truth is not None and skill != truth[0]:
-                    res.confident_wrong_skills += 1
-                fix = self.operator.correct("skill", state, goal, skill, probs)
-                if fix is not None and fix != skill:
-                    skill = self._validate_skill(fix)
-                    skill_corrected = True
-                    res.skill_corrections += 1
-                    refit_t += self._teach_edge(ep, step, "correct_skill", node, skill, h, state, probs, learn)
-            skill_ok = None if truth is None else skill == truth[0]
+            feature_s = time.perf_counter() - t0
+            at_node = node
+            edge = self._decide(
+                "skill",
+                self.gtn.selector(node),
+                probs,
+                h,
+                cfg.rho_edge,
+                None if truth is None else truth[0],
+                dict(ctx, skill=None),
+                ask=lambda: self._validate_skill(self.operator.choose_skill(state, goal, probs)),
+                correct=lambda c: self._checked(self._validate_skill, self.operator.correct("skill", state, goal,
+                                                                                            c, probs)),
+                teach=lambda kind, answer: self._teach_edge(ep, step, kind, at_node, answer, h, state, probs, learn),
+            )
+            edge.decision_s += feature_s
+            self._count(res, edge, "network")
+            skill = edge.choice
+            if skill is None:  # autonomous, at a node that never had a successor: nothing to act on
+                res.reason = "no_edges"
+                res.steps.append(self._record(step, node, STOP, edge, None))
+                break
             if skill == STOP:
                 res.reason = "stop"
-                res.steps.append(
-                    StepRecord(
-                        step,
-                        node,
-                        STOP,
-                        None,
-                        edge_conf,
-                        1.0,
-                        edge_reason,
-                        None,
-                        edge_nov,
-                        math.nan,
-                        edge_reason != "confident",
-                        False,
-                        skill_corrected,
-                        skill_correct=skill_ok,
-                        decision_time_s=decision_t,
-                        refit_time_s=refit_t,
-                    )
-                )
+                res.steps.append(self._record(step, node, STOP, edge, None))
                 break
 
             # ---- ExUpBrs: branch of the chosen skill
             spec = self.skills[skill]
             bsel = self.branch_selectors[skill]
-            branch_corrected = False
             t0 = time.perf_counter()
             if len(spec.branches) == 1:
-                branch, x, branch_reason, branch_nov = spec.branches[0], None, "single_branch", math.nan
-                bprobs = {branch: 1.0}
+                bsel_used, x, bprobs = None, None, {spec.branches[0]: 1.0}
             else:
                 x = state if bsel.needs_state else self.branch_feature(state, spec)
                 p = bsel.predict_proba(x)
-                bprobs = {
-                    b: float(p[bsel.classes.index(b)]) if b in bsel.classes else 0.0 for b in spec.branches
-                }
-                branch_reason, branch_nov = self._why_ask(bsel, bprobs, x, cfg.rho_branch)
-                branch = max(bprobs, key=lambda k: bprobs[k])
-            decision_t += time.perf_counter() - t0
-            branch_conf = max(bprobs.values()) if bprobs else 0.0
+                bprobs = {b: float(p[bsel.classes.index(b)]) if b in bsel.classes else 0.0 for b in spec.branches}
+                bsel_used = bsel
+            feature_s = time.perf_counter() - t0
             btruth = truth[1] if truth is not None and truth[0] == skill else None
-            if branch_reason not in ("confident", "single_branch"):
-                branch = self._validate_branch(skill, self.operator.choose_branch(skill, state, goal, bprobs))
-                res.branch_queries += 1
-                if btruth is not None and branch != btruth:
-                    res.wrong_branch_answers += 1
-                refit_t += self._teach_branch(ep, step, "branch", skill, branch, x, state, bprobs, learn)
-            elif branch_reason == "confident":
-                if btruth is not None and branch != btruth:
-                    res.confident_wrong_branches += 1
-                fix = self.operator.correct("branch", state, goal, branch, bprobs, skill=skill)
-                if fix is not None and fix != branch:
-                    branch = self._validate_branch(skill, fix)
-                    branch_corrected = True
-                    res.branch_corrections += 1
-                    refit_t += self._teach_branch(ep, step, "correct_branch", skill, branch, x, state, bprobs, learn)
-            branch_ok = None if btruth is None else branch == btruth
+            branch_decision = self._decide(
+                "branch",
+                bsel_used,
+                bprobs,
+                x,
+                cfg.rho_branch,
+                btruth,
+                dict(ctx, skill=skill),
+                ask=lambda: self._validate_branch(skill, self.operator.choose_branch(skill, state, goal, bprobs)),
+                correct=lambda c: self._checked(
+                    lambda b: self._validate_branch(skill, b),
+                    self.operator.correct("branch", state, goal, c, bprobs, skill=skill),
+                ),
+                teach=lambda kind, answer: self._teach_branch(ep, step, kind, skill, answer, x, state, bprobs, learn),
+            )
+            branch_decision.decision_s += feature_s
+            self._count(res, branch_decision, "branch")
+            branch = branch_decision.choice
 
             # ---- execute and observe
             outcome = self.execute_skill(skill, branch, state, goal)
             res.plan.append((skill, branch))
-            res.steps.append(
-                StepRecord(
-                    step,
-                    node,
-                    skill,
-                    branch,
-                    edge_conf,
-                    branch_conf,
-                    edge_reason,
-                    branch_reason,
-                    edge_nov,
-                    branch_nov,
-                    edge_reason != "confident",
-                    branch_reason not in ("confident", "single_branch"),
-                    skill_corrected,
-                    branch_corrected,
-                    skill_ok,
-                    branch_ok,
-                    decision_t,
-                    refit_t,
-                    bool(outcome.aborted),
-                )
+            record = self._record(step, node, skill, edge, branch_decision)
+            record.execution_aborted = bool(outcome.aborted)
+            res.steps.append(record)
+            self.operator.notify(
+                "outcome", phase=phase, episode=ep, step=step, skill=skill, branch=branch,
+                aborted=bool(outcome.aborted), effect_reached=outcome.info.get("effect_reached"),
             )
             state, node = outcome.final_state, skill
 
         self.episodes_run += 1
-        self._journal(
-            episode=ep,
-            step=len(res.steps),
-            kind="episode_end",
-            node=None,
-            skill=None,
-            answer=None,
-            features=None,
-            state=None,
-            candidates=None,
-            human=False,
-            learn=False,
-            success=res.success,
-            reason=res.reason,
-        )
+        self._journal(episode=ep, step=len(res.steps), kind="episode_end", node=None, skill=None, answer=None,
+                      features=None, state=None, candidates=None, human=False, learn=False, success=res.success,
+                      reason=res.reason, phase=phase)
+        self.operator.notify("episode_end", phase=phase, episode=ep, success=res.success, reason=res.reason,
+                             n_steps=res.n_steps)
         if self.journal is not None and learn and self.episodes_run % self.config.checkpoint_every == 0:
             self.checkpoint()
         return res
+
+    @staticmethod
+    def _checked(validate: Callable[[str], str], answer: str | None) -> str | None:
+        return None if answer is None else validate(answer)
+
+    @staticmethod
+    def _record(step: int, node: str, skill: str, edge: Decision, branch: Decision | None) -> StepRecord:
+        return StepRecord(
+            step=step,
+            node=node,
+            skill=skill,
+            branch=None if branch is None else branch.choice,
+            edge_confidence=edge.confidence,
+            branch_confidence=1.0 if branch is None else branch.confidence,
+            edge_reason=edge.reason,
+            branch_reason=None if branch is None else branch.reason,
+            edge_novelty=edge.novelty,
+            branch_novelty=math.nan if branch is None else branch.novelty,
+            edge_queried=edge.queried,
+            branch_queried=False if branch is None else branch.queried,
+            skill_corrected=edge.corrected,
+            branch_corrected=False if branch is None else branch.corrected,
+            skill_correct=edge.correct,
+            branch_correct=None if branch is None else branch.correct,
+            decision_time_s=edge.decision_s + (0.0 if branch is None else branch.decision_s),
+            refit_time_s=edge.refit_s + (0.0 if branch is None else branch.refit_s),
+            edge_would_ask=edge.would_ask,
+            branch_would_ask=False if branch is None else branch.would_ask,
+        )
 
     def _teach_edge(self, ep, step, kind, node, skill, h, state, probs, learn) -> float:
         """Journal a human's skill answer (before acting on it), then learn it; returns the refit seconds."""

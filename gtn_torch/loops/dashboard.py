@@ -72,17 +72,26 @@ def log_episode(writer: SummaryWriter, result: EpisodeResult, phase: str, step: 
         writer.add_scalar(tag, value, global_step=step)
 
 
-def summary_table(results: Sequence[EpisodeResult], block: int = 5) -> list[dict[str, float]]:
-    """Per block of ``block`` executions: inputs (network, branch), lowest confidence, success rate."""
+def summary_table(
+    results: Sequence[EpisodeResult], block: int = 5, inputs: Sequence[tuple[int, int]] | None = None
+) -> list[dict[str, float]]:
+    """Per block of ``block`` executions: inputs (network, branch), lowest confidence, success rate.
+
+    ``inputs``: per execution ``(network, branch)`` human inputs, when counted elsewhere (the journal of
+    a resumed run); default: the results' queries plus corrections.
+    """
+    if inputs is None:
+        inputs = [(r.network_queries + r.skill_corrections, r.branch_queries + r.branch_corrections) for r in results]
     rows = []
     for start in range(0, len(results), block):
         chunk = results[start : start + block]
+        counts = inputs[start : start + block]
         lows = [r.lowest_confidence for r in chunk if r.lowest_confidence == r.lowest_confidence]
         rows.append(
             {
                 "executions": f"{start + 1}-{start + len(chunk)}",
-                "inputs_network": sum(r.network_queries for r in chunk),
-                "inputs_branch": sum(r.branch_queries for r in chunk),
+                "inputs_network": sum(n for n, _ in counts),
+                "inputs_branch": sum(b for _, b in counts),
                 "lowest_confidence": min(lows) if lows else float("nan"),
                 "success": sum(r.success for r in chunk) / len(chunk),
             }

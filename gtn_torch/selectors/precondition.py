@@ -38,13 +38,20 @@ class GaussianPreconditionSelector(Selector):
         classes: Iterable[str] = (),
         loglik_fn: Callable[[State], Mapping[str, float]] | None = None,
         novelty_floor: float = 0.05,
+        feature_fn: Callable[[State], torch.Tensor] | None = None,
+        novelty_per_class: bool = False,
     ) -> None:
-        super().__init__(classes, novelty_floor=novelty_floor)
+        super().__init__(classes, novelty_floor=novelty_floor, novelty_per_class=novelty_per_class)
         if loglik_fn is None or not callable(loglik_fn):
             raise GtnInputError(
                 f"loglik_fn: expected a callable State -> {{branch: loglik}}, got {loglik_fn!r}"
             )
+        if feature_fn is not None and not callable(feature_fn):
+            raise GtnInputError(f"feature_fn: expected a callable State -> (d,) feature, got {feature_fn!r}")
         self.loglik_fn = loglik_fn
+        # The novelty rule is the one every method shares (the base class's, on the branch feature v),
+        # so TPH differs from GTN only in how it scores the branches.
+        self.feature_fn = feature_fn
         self._states: list[dict] = []
 
     def _check_state(self, x: Any) -> State:
@@ -56,6 +63,10 @@ class GaussianPreconditionSelector(Selector):
         state = self._check_state(x)
         self.add_class(y)
         self._states.append(state.to_dict())
+        if self.feature_fn is not None:
+            feature = self._check_x(self.feature_fn(state))
+            self.dim = feature.shape[0]
+            self._X.append(feature.clone())
         self._y.append(y)
         self.fitted = True
 
@@ -87,24 +98,17 @@ class GaussianPreconditionSelector(Selector):
             return torch.full_like(ll, 1.0 / len(ll))
         return torch.softmax(ll, dim=0)
 
-    def novelty(self, x: Any) -> float:
-        """Not defined for likelihood-based selection: always 0 (never forces a query)."""
-        return 0.0
-
-    @property
-    def X(self) -> torch.Tensor:
-        return torch.zeros(len(self._y), 0, dtype=torch.float64)
+    def novelty(self, x: Any, label: str | None = None) -> float:
+        """The shared novelty rule (:meth:`Selector.novelty`) on ``feature_fn(x)``; 0 without a
+        ``feature_fn`` (the likelihoods alone never force a query)."""
+        if self.feature_fn is None:
+            return 0.0
+        return super().novelty(self.feature_fn(self._check_state(x)), label)
 
     def state_dict(self) -> dict:
         out = super().state_dict()
-        out["X"] = [[] for _ in self._y]
         out["model"] = {"states": list(self._states)}
         return out
 
     def _load_model_state(self, state: Any) -> None:
         self._states = list(state.get("states", []))
-        self._X = []
-
-    def load_state_dict(self, state: Mapping) -> None:
-        super().load_state_dict(state)
-        self._X = []
