@@ -340,17 +340,14 @@ class Coordinator:
         rho: float,
         truth: str | None,
         ctx: dict[str, Any],
-        ask: Callable[[], str],
-        correct: Callable[[str], str | None],
-        teach: Callable[[str, str], float],
     ) -> Decision:
         """One decision of Alg. 1, the same for the next skill (ExUpGtn) and for its branch (ExUpBrs).
 
         Confident (``max rho > bound`` and, beyond the paper, enough samples and not novel): act on the
         argmax, offer the operator the correction channel. Not confident: in learning and assisted modes
         ask the operator (journaled, then learned unless frozen); in autonomous mode act on the argmax
-        anyway and record that the robot *would* have asked. ``teach(journal_kind, answer)`` journals and
-        learns an answer and returns the refit seconds.
+        anyway and record that the robot *would* have asked. ``ctx`` holds ``phase, episode, step, node,
+        skill, state, goal, learn``.
         """
         t0 = time.perf_counter()
         if selector is None:  # a skill with one branch: nothing to decide
@@ -367,26 +364,41 @@ class Coordinator:
             decision_s=time.perf_counter() - t0,
         )
         explanation = self._explain(selector, x) if selector is not None else None
-        event = dict(ctx, kind=kind, reason=reason, candidates=dict(probs), bound=rho, explanation=explanation)
+        event = {k: v for k, v in ctx.items() if k != "learn"}
+        event.update(kind=kind, reason=reason, candidates=dict(probs), bound=rho, explanation=explanation)
         if truth is not None and choice is not None:
             decision.own_correct = choice == truth
         if reason in ("confident", "single_branch"):
             self.operator.notify("decision", **event, choice=choice, confidence=decision.confidence)
             if reason == "confident" and not self.config.autonomous:
-                fix = correct(choice)
+                fix = self.operator.correct(kind, ctx["state"], ctx["goal"], choice, probs, skill=ctx["skill"])
                 if fix is not None and fix != choice:
-                    decision.choice, decision.corrected = fix, True
-                    decision.refit_s += teach(f"correct_{kind}", fix)
+                    decision.choice, decision.corrected = self._validate(kind, ctx, fix), True
+                    decision.refit_s += self._teach(f"correct_{kind}", ctx, decision.choice, x, probs)
         elif self.config.autonomous:
             decision.would_ask = True
             self.operator.notify("decision", **event, choice=choice, confidence=decision.confidence)
         else:
             self.operator.notify("query", **event)
-            decision.choice, decision.queried = ask(), True
-            decision.refit_s += teach(kind, decision.choice)
+            if kind == "skill":
+                answer = self.operator.choose_skill(ctx["state"], ctx["goal"], probs)
+            else:
+                answer = self.operator.choose_branch(ctx["skill"], ctx["state"], ctx["goal"], probs)
+            decision.choice, decision.queried = self._validate(kind, ctx, answer), True
+            decision.refit_s += self._teach(kind, ctx, decision.choice, x, probs)
         if truth is not None and decision.choice is not None:
             decision.correct = decision.choice == truth
         return decision
+
+    def _validate(self, kind: str, ctx: Mapping[str, Any], answer: str) -> str:
+        return self._validate_skill(answer) if kind == "skill" else self._validate_branch(ctx["skill"], answer)
+
+    def _teach(self, journal_kind: str, ctx: Mapping[str, Any], answer: str, x: Any, probs: Mapping[str, float]):
+        """Journal an operator's answer (before acting on it), then learn it; returns the refit seconds."""
+        args = (ctx["episode"], ctx["step"], journal_kind)
+        if journal_kind.endswith("skill"):
+            return self._teach_edge(*args, ctx["node"], answer, x, ctx["state"], probs, ctx["learn"])
+        return self._teach_branch(*args, ctx["skill"], answer, x, ctx["state"], probs, ctx["learn"])
 
     @staticmethod
     def _explain(selector: Selector, x: Any, top: int = 5) -> dict[str, float] | None:
@@ -443,7 +455,7 @@ class Coordinator:
                 break
             self.operator.on_step(ep, step)
             truth = self._truth(state, goal)
-            ctx = dict(phase=phase, episode=ep, step=step, node=node, state=state, goal=goal)
+            ctx = dict(phase=phase, episode=ep, step=step, node=node, state=state, goal=goal, learn=learn)
 
             # ---- ExUpGtn: next skill
             t0 = time.perf_counter()
@@ -451,7 +463,6 @@ class Coordinator:
             if h is None:
                 h = self.gtn.edge_feature(node, state, goal)
             feature_s = time.perf_counter() - t0
-            at_node = node
             edge = self._decide(
                 "skill",
                 self.gtn.selector(node),
@@ -460,10 +471,6 @@ class Coordinator:
                 cfg.rho_edge,
                 None if truth is None else truth[0],
                 dict(ctx, skill=None),
-                ask=lambda: self._validate_skill(self.operator.choose_skill(state, goal, probs)),
-                correct=lambda c: self._checked(self._validate_skill, self.operator.correct("skill", state, goal,
-                                                                                            c, probs)),
-                teach=lambda kind, answer: self._teach_edge(ep, step, kind, at_node, answer, h, state, probs, learn),
             )
             edge.decision_s += feature_s
             self._count(res, edge, "network")
@@ -491,19 +498,7 @@ class Coordinator:
             feature_s = time.perf_counter() - t0
             btruth = truth[1] if truth is not None and truth[0] == skill else None
             branch_decision = self._decide(
-                "branch",
-                bsel_used,
-                bprobs,
-                x,
-                cfg.rho_branch,
-                btruth,
-                dict(ctx, skill=skill),
-                ask=lambda: self._validate_branch(skill, self.operator.choose_branch(skill, state, goal, bprobs)),
-                correct=lambda c: self._checked(
-                    lambda b: self._validate_branch(skill, b),
-                    self.operator.correct("branch", state, goal, c, bprobs, skill=skill),
-                ),
-                teach=lambda kind, answer: self._teach_branch(ep, step, kind, skill, answer, x, state, bprobs, learn),
+                "branch", bsel_used, bprobs, x, cfg.rho_branch, btruth, dict(ctx, skill=skill)
             )
             branch_decision.decision_s += feature_s
             self._count(res, branch_decision, "branch")
@@ -530,10 +525,6 @@ class Coordinator:
         if self.journal is not None and learn and self.episodes_run % self.config.checkpoint_every == 0:
             self.checkpoint()
         return res
-
-    @staticmethod
-    def _checked(validate: Callable[[str], str], answer: str | None) -> str | None:
-        return None if answer is None else validate(answer)
 
     @staticmethod
     def _record(step: int, node: str, skill: str, edge: Decision, branch: Decision | None) -> StepRecord:
