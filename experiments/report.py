@@ -1,37 +1,64 @@
-"""Turn a sweep directory into Table I (Markdown + CSV) and Fig. 8 (PNG).
+"""Turn sweep directories into Table I (JSON, Markdown, CSV) and Fig. 8 (PNG), and the README's table.
 
-    python experiments/report.py multirun/table1 [--out results/]
+    python experiments/report.py multirun/table1 multirun/table1_tmp --out docs/results --readme README.md
+    python experiments/report.py --from docs/results/table1.json --readme README.md   # README table only
 
-Prints the table and, as its last line, one JSON object keyed by task and method.
+``table1.json`` holds one entry per (task, method) with its seed list, ``n_test`` and every metric's mean
+and 95% half-width; the README's table (between ``<!-- table1:begin -->`` and ``<!-- table1:end -->``) is
+generated from it. Prints the table and, as its last line, one JSON object
+``{task: {method: autonomous success}}``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import platform
 import sys
 from pathlib import Path
 
 from gtn_torch.errors import GtnInputError
-from gtn_torch.reporting import report
+from gtn_torch.reporting import markdown_from_results, replace_marked_section, report
+
+
+def machine() -> str:
+    import os
+
+    return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, no GPU"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[1])
-    parser.add_argument(
-        "sweep_dir", type=Path, help="a sweep directory of experiments/run.py (holds summary.json files)"
-    )
-    parser.add_argument("--out", type=Path, default=None, help="where to write table1.md/.csv and fig8.png")
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("sweep_dirs", type=Path, nargs="*", help="sweep directories of experiments/run.py")
+    parser.add_argument("--out", type=Path, default=None, help="where to write table1.json/.md/.csv and fig8.png")
+    parser.add_argument("--from", dest="from_json", type=Path, default=None, help="an existing table1.json")
+    parser.add_argument("--readme", type=Path, default=None, help="rewrite this file's marked table1 section")
+    parser.add_argument("--wall-s", type=float, default=None, help="the grid's wall time, recorded in the meta")
     args = parser.parse_args(argv)
     try:
-        result = report(args.sweep_dir, args.out)
-    except GtnInputError as err:
+        if args.from_json is not None:
+            results = json.loads(args.from_json.read_text())
+        elif args.sweep_dirs:
+            meta = {"command": "python experiments/report.py " + " ".join(sys.argv[1:]), "machine": machine()}
+            if args.wall_s is not None:
+                meta["grid_wall_s"] = args.wall_s
+            results = report(args.sweep_dirs, args.out, meta=meta)
+        else:
+            parser.error("give sweep directories or --from table1.json")
+        table = markdown_from_results(results)
+        if args.readme is not None:
+            args.readme.write_text(replace_marked_section(args.readme.read_text(), "table1", table))
+    except (GtnInputError, OSError, json.JSONDecodeError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    out = args.out or args.sweep_dir
-    print((out / "table1.md").read_text())
-    print(f"wrote {out / 'table1.md'}, {out / 'table1.csv'}, {out / 'fig8.png'}")
-    print(json.dumps(result))
+    print(table)
+    if args.from_json is None:
+        out = args.out or args.sweep_dirs[0]
+        print(f"wrote {out / 'table1.json'}, table1.md, table1.csv, fig8.png")
+    summary: dict = {}
+    for e in results["entries"]:
+        summary.setdefault(e["task"], {})[e["method"]] = e["metrics"]["test_autonomous_success"]["mean"]
+    print(json.dumps(summary))
     return 0
 
 

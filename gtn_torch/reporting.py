@@ -37,18 +37,21 @@ PAPER_FIG8 = {
     "bin_sorting": {"skill": [23, 14, 3, 1], "branch": [10, 6, 2, 2]},
 }
 
-#: Table columns: (summary key, header, scale).
-COLUMNS = (
-    ("skill_fit_s", "skill learning [s]", 1.0),
-    ("refit_ms", "selector refit [ms]", 1.0),
-    ("solution_ms", "solution [ms]", 1.0),
-    ("test_skill_success", "skill success", 1.0),
-    ("test_task_success", "task success", 1.0),
-    ("human_inputs", "human inputs (20 exec.)", 1.0),
-    ("human_inputs_last5", "inputs exec. 16-20", 1.0),
-    ("test_needs_human", "test: needs a human", 1.0),
-    ("confident_wrong", "confident but wrong", 1.0),
+#: The headline metrics of Table I, in table order: (summary key, header, digits). Success is measured in the
+#: autonomous test phase (no operator); ``{n_train}``, ``{last_block}``, ``{n_test}`` are filled from the runs.
+METRICS = (
+    ("test_autonomous_success", "autonomous task success", 2),
+    ("test_skill_success", "skill success", 2),
+    ("test_would_ask_per_problem", "would ask / problem", 2),
+    ("test_confident_wrong", "confident but wrong ({n_test} problems)", 1),
+    ("human_inputs", "human inputs ({n_train} exec.)", 1),
+    ("human_inputs_last5", "inputs exec. {last_block}", 1),
+    ("solution_s_per_task", "solution [s / task]", 3),
+    ("skill_fit_s", "skill learning [s]", 2),
+    ("refit_ms_median", "selector refit [ms]", 2),
 )
+#: Keys a summary must have to enter the table (older summaries lack the autonomous metrics).
+REQUIRED = ("task", "method", "seed", "test_autonomous_success", "n_test", "n_train")
 
 
 def load_summaries(sweep_dir: str | Path) -> list[dict[str, Any]]:
@@ -86,44 +89,104 @@ def group(summaries: Iterable[dict]) -> dict[tuple[str, str], list[dict]]:
     out: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for s in summaries:
         out[(s["task"], s["method"])].append(s)
-    return dict(sorted(out.items()))
+    return {k: sorted(v, key=lambda r: r["seed"]) for k, v in sorted(out.items())}
 
 
-def table_rows(groups: dict[tuple[str, str], list[dict]]) -> list[dict[str, Any]]:
-    rows = []
+def _one(runs: Sequence[dict], key: str) -> Any:
+    values = {r.get(key) for r in runs}
+    return values.pop() if len(values) == 1 else None
+
+
+def results_entries(groups: dict[tuple[str, str], list[dict]]) -> list[dict[str, Any]]:
+    """One entry per (task, method): its seed list, sizes and every metric's mean and 95% half-width."""
+    entries = []
     for (task, method), runs in groups.items():
-        row: dict[str, Any] = {"task": task, "method": method, "seeds": len(runs)}
-        for key, _, scale in COLUMNS:
-            m, h, _ = mean_ci([float("nan") if r.get(key) is None else r[key] * scale for r in runs])
-            row[key] = m
-            row[f"{key}_ci95"] = h
-        rows.append(row)
-    return rows
+        metrics = {}
+        for key, _, _ in METRICS:
+            m, h, n = mean_ci([math.nan if r.get(key) is None else float(r[key]) for r in runs])
+            metrics[key] = {"mean": _finite(m), "ci95": _finite(h), "n": n}
+        entries.append(
+            {
+                "task": task,
+                "method": method,
+                "seeds": [int(r["seed"]) for r in runs],
+                "demo_seeds": [int(r.get("demo_seed", r["seed"])) for r in runs],
+                "n_test": min(int(r["n_test"]) for r in runs),
+                "n_train": _one(runs, "n_train"),
+                "last_block": _one(runs, "last_block"),
+                "executor": _one(runs, "executor"),
+                "metrics": metrics,
+            }
+        )
+    return entries
 
 
-def _fmt(m: float, h: float) -> str:
-    if math.isnan(m):
+def _finite(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _fmt(mean: float | None, half: float | None, digits: int) -> str:
+    if mean is None:
         return "-"
-    digits = 2 if abs(m) < 10 else 1
-    return f"{m:.{digits}f}" if math.isnan(h) else f"{m:.{digits}f} ± {h:.{digits}f}"
+    return f"{mean:.{digits}f}" if half is None else f"{mean:.{digits}f} ± {half:.{digits}f}"
 
 
-def markdown_table(rows: list[dict[str, Any]]) -> str:
-    head = ["task", "method", "seeds"] + [h for _, h, _ in COLUMNS]
+def markdown_from_results(results: dict[str, Any]) -> str:
+    """Table I as Markdown from a ``table1.json`` document (the README's table is exactly this)."""
+    entries = results["entries"]
+    if not entries:
+        raise GtnInputError("results: no entries")
+    sizes = {
+        "n_train": "/".join(sorted({str(e["n_train"]) for e in entries if e["method"] not in ("tmp", "man")})) or "0",
+        "n_test": "/".join(sorted({str(e["n_test"]) for e in entries})),
+        "last_block": "/".join(sorted({str(e["last_block"]) for e in entries if e["last_block"]})) or "-",
+    }
+    head = ["task", "method", "seeds"] + [h.format(**sizes) for _, h, _ in METRICS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in rows:
-        cells = [r["task"], r["method"], str(r["seeds"])] + [_fmt(r[k], r[f"{k}_ci95"]) for k, _, _ in COLUMNS]
+    for e in entries:
+        seeds = e["seeds"]
+        seed_text = f"{len(seeds)} ({seeds[0]}-{seeds[-1]})" if len(seeds) > 1 else str(seeds[0])
+        cells = [e["task"], e["method"].upper(), seed_text]
+        for key, _, digits in METRICS:
+            metric = e["metrics"][key]
+            cells.append(_fmt(metric["mean"], metric["ci95"], digits))
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append("Mean ± half-width of the 95% Student-t interval over seeds (frozen test phase for success).")
+    lines.append(
+        "Mean ± half-width of the 95% Student-t interval over seeds. Success, would-ask and confident-but-wrong "
+        "are measured in the autonomous test phase (no operator; held-out problems)."
+    )
     return "\n".join(lines)
 
 
-def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
+def replace_marked_section(text: str, name: str, content: str) -> str:
+    """Replace what lies between ``<!-- name:begin -->`` and ``<!-- name:end -->`` in ``text``."""
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+    if begin not in text or end not in text:
+        raise GtnInputError(f"no section marked {begin} ... {end}")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    return f"{head}{begin}\n{content}\n{end}{tail}"
+
+
+def marked_section(text: str, name: str) -> str:
+    begin, end = f"<!-- {name}:begin -->", f"<!-- {name}:end -->"
+    if begin not in text or end not in text:
+        raise GtnInputError(f"no section marked {begin} ... {end}")
+    return text.split(begin, 1)[1].split(end, 1)[0].strip("\n")
+
+
+def write_csv(entries: list[dict[str, Any]], path: Path) -> None:
+    fields = ["task", "method", "seeds", "n_test"] + [f"{k}{s}" for k, _, _ in METRICS for s in ("", "_ci95")]
     with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
-        writer.writerows(rows)
+        for e in entries:
+            row = {"task": e["task"], "method": e["method"], "seeds": " ".join(map(str, e["seeds"])),
+                   "n_test": e["n_test"]}
+            for key, _, _ in METRICS:
+                row[key], row[f"{key}_ci95"] = e["metrics"][key]["mean"], e["metrics"][key]["ci95"]
+            writer.writerow(row)
 
 
 def plot_fig8(groups: dict[tuple[str, str], list[dict]], path: Path) -> None:
@@ -159,9 +222,11 @@ def plot_fig8(groups: dict[tuple[str, str], list[dict]], path: Path) -> None:
             ax_in.plot(range(4), paper["branch"], "k-.", marker="+", label="paper: branch")
         ax_in.set_title(f"{task}: human inputs per 5 executions")
         ax_conf.set_title(f"{task}: lowest confidence per 5 executions")
+        labels = max((r["blocks"] for (t, _), rs in groups.items() if t == task for r in rs), key=len)
         for ax in (ax_in, ax_conf):
-            ax.set_xticks(range(4))
-            ax.set_xticklabels(["1-5", "6-10", "11-15", "16-20"])
+            ax.set_xticks(range(len(labels)))
+            ax.set_xticklabels([b["executions"] for b in labels])
+            ax.set_xlabel("executions")
             ax.legend(fontsize=7)
         ax_conf.axhline(0.8, color="grey", lw=0.8, ls=":")
         ax_conf.set_ylim(0, 1.05)
@@ -170,26 +235,27 @@ def plot_fig8(groups: dict[tuple[str, str], list[dict]], path: Path) -> None:
     plt.close(fig)
 
 
-def report(sweep_dir: str | Path, out_dir: str | Path | None = None) -> dict[str, Any]:
-    """Write ``table1.md``, ``table1.csv`` and ``fig8.png`` into ``out_dir`` (default: the sweep dir).
+def report(
+    sweep_dirs: str | Path | Sequence[str | Path], out_dir: str | Path | None = None, meta: dict | None = None
+) -> dict[str, Any]:
+    """Write ``table1.json``, ``table1.md``, ``table1.csv`` and ``fig8.png`` into ``out_dir`` (default: the
+    first sweep dir) from every ``summary.json`` below ``sweep_dirs``.
 
     Returns:
-        ``{task: {method: {task_success, skill_success, human_inputs, solution_ms, seeds}}}`` (means).
+        The ``table1.json`` document: ``{"meta": ..., "entries": [{task, method, seeds, n_test, metrics}]}``.
     """
-    out = Path(out_dir or sweep_dir)
+    dirs = [sweep_dirs] if isinstance(sweep_dirs, str | Path) else list(sweep_dirs)
+    out = Path(out_dir or dirs[0])
     out.mkdir(parents=True, exist_ok=True)
-    groups = group(load_summaries(sweep_dir))
-    rows = table_rows(groups)
-    (out / "table1.md").write_text(markdown_table(rows) + "\n")
-    write_csv(rows, out / "table1.csv")
+    summaries = [s for d in dirs for s in load_summaries(d)]
+    for s in summaries:
+        missing = [k for k in REQUIRED if k not in s]
+        if missing:
+            raise GtnInputError(f"{s['_path']}: fields {missing} missing (made by an older experiments/run.py?)")
+    groups = group(summaries)
+    results = {"meta": dict(meta or {}), "entries": results_entries(groups)}
+    (out / "table1.json").write_text(json.dumps(results, indent=1) + "\n")
+    (out / "table1.md").write_text(markdown_from_results(results) + "\n")
+    write_csv(results["entries"], out / "table1.csv")
     plot_fig8(groups, out / "fig8.png")
-    result: dict[str, Any] = {}
-    for r in rows:
-        result.setdefault(r["task"], {})[r["method"]] = {
-            "task_success": r["test_task_success"],
-            "skill_success": r["test_skill_success"],
-            "human_inputs": r["human_inputs"],
-            "solution_ms": r["solution_ms"],
-            "seeds": r["seeds"],
-        }
-    return result
+    return results

@@ -35,31 +35,60 @@ def _summary(task, method, seed, inputs):
         "task": task,
         "method": method,
         "seed": seed,
+        "demo_seed": seed,
+        "n_train": 20,
+        "n_test": 50,
+        "last_block": "16-20",
         "blocks": blocks,
         "human_inputs": sum(inputs) + 4,
-        "test_task_success": 0.9 + 0.05 * seed,
+        "test_autonomous_success": 0.9 + 0.05 * (seed - 10000),
         "test_skill_success": 1.0,
-        "solution_ms": 10.0 + seed,
+        "test_would_ask_per_problem": 0.1,
+        "test_confident_wrong": 0,
+        "solution_s_per_task": 0.01,
         "skill_fit_s": 1.0,
-        "refit_ms": 2.0,
+        "refit_ms_median": 2.0,
         "human_inputs_last5": inputs[-1] + 1,
-        "test_needs_human": 0,
-        "confident_wrong": 0,
     }
 
 
-def test_report_writes_table_csv_and_figure(tmp_path):
-    for seed in range(2):
+def test_report_writes_json_table_csv_and_figure(tmp_path):
+    for seed in (10000, 10001):
         for method in ("gtn", "tph"):
             d = tmp_path / "bin_sorting" / method / f"seed{seed}"
             d.mkdir(parents=True)
             (d / "summary.json").write_text(json.dumps(_summary("bin_sorting", method, seed, [5, 3, 1, 0])))
-    result = report(tmp_path)
-    assert result["bin_sorting"]["gtn"]["task_success"] == pytest.approx(0.925)
-    assert result["bin_sorting"]["tph"]["seeds"] == 2
-    assert "| bin_sorting | gtn | 2 |" in (tmp_path / "table1.md").read_text()
+    result = report(tmp_path, meta={"machine": "test"})
+    gtn = next(e for e in result["entries"] if e["method"] == "gtn")
+    assert gtn["seeds"] == [10000, 10001] and gtn["n_test"] == 50
+    assert gtn["metrics"]["test_autonomous_success"]["mean"] == pytest.approx(0.925)
+    lo, hi = stats.t.interval(0.95, 1, loc=0.925, scale=stats.sem([0.9, 0.95]))
+    assert gtn["metrics"]["test_autonomous_success"]["ci95"] == pytest.approx((hi - lo) / 2)
+    assert json.loads((tmp_path / "table1.json").read_text()) == result
+    table = (tmp_path / "table1.md").read_text()
+    assert "| bin_sorting | GTN | 2 (10000-10001) |" in table
+    assert "human inputs (20 exec.)" in table and "inputs exec. 16-20" in table  # headers from the runs
     assert (tmp_path / "table1.csv").read_text().startswith("task,method,seeds")
     assert (tmp_path / "fig8.png").stat().st_size > 10_000
+
+
+def test_report_refuses_summaries_without_the_autonomous_metrics(tmp_path):
+    old = _summary("assembly", "gtn", 10000, [1, 1, 1, 1])
+    del old["test_autonomous_success"]
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "summary.json").write_text(json.dumps(old))
+    with pytest.raises(GtnInputError, match="test_autonomous_success"):
+        report(tmp_path)
+
+
+def test_readme_section_is_replaced_between_its_markers():
+    from gtn_torch.reporting import marked_section, replace_marked_section
+
+    text = "intro\n<!-- table1:begin -->\nold\n<!-- table1:end -->\nrest"
+    new = replace_marked_section(text, "table1", "| new |")
+    assert marked_section(new, "table1") == "| new |" and new.endswith("rest") and new.startswith("intro")
+    with pytest.raises(GtnInputError, match="table1"):
+        replace_marked_section("no markers", "table1", "x")
 
 
 def test_report_names_a_directory_without_summaries(tmp_path):

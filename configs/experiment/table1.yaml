@@ -1,13 +1,17 @@
 # @package _global_
-# The paper's Table I grid: every method on both applications over 10 seeds (the same instances
-# for every method: instance seeds depend on `seed` only).
+# Table I at protocol scale (docs/evaluation.md): GTN, FUL, TPH and MAN on both cells over 10 report seeds,
+# 20 learning executions and 50 held-out autonomous test problems each (the same problems for every method:
+# instance seeds depend on `seed` only; each seed records its own demonstrations). TMP: experiment=table1_tmp.
 #   python experiments/run.py experiment=table1                       # local, 2 jobs in parallel
 #   python experiments/run.py experiment=table1 hydra/launcher=slurm  # on a cluster
-#   python experiments/report.py multirun/table1
+#   python experiments/report.py multirun/table1 multirun/table1_tmp --out docs/results --readme README.md
 defaults:
   - override /hydra/launcher: local
 loop:
+  n_train: 20
+  n_test: 50
   progress: false
+  figure_every: 0
 hydra:
   mode: MULTIRUN
   sweep:
@@ -16,5 +20,5 @@ hydra:
   sweeper:
     params:
       task: assembly,bin_sorting
-      method: gtn,ful,tph,man,tmp
-      seed: range(0,10)
+      method: gtn,ful,tph,man
+      seed: range(10000,10010)
