@@ -31,6 +31,7 @@ coordinator:
   max_steps: 12
   min_samples: 0
   novelty_threshold: 3.0   # beyond the paper: a state unlike the node's data makes the robot ask
+  confirm_below: null      # beyond the paper: re-ask an answer the data contradict (p below this)
   checkpoint_every: 1
 
 loop:

@@ -384,3 +384,65 @@ def test_branch_selectors_from_demos_predict_demo_branches():
     assert torch.isclose(
         sel["pick"].predict_proba(chain(demos["pick"][0][0], "pick")).sum(), torch.tensor(1.0).double()
     )
+
+
+def test_autonomous_mode_asks_nobody_and_counts_what_it_would_have_asked():
+    """The test phase's default: every decision acts on the argmax; would-ask and wrong ones are counted
+    against the ground truth (here, an untrained network: every edge decision would ask)."""
+    app = ToyApp()
+
+    class Refuses(SimulatedOperator):
+        def choose_skill(self, *args, **kwargs):
+            raise AssertionError("the autonomous test phase consulted the operator")
+
+        choose_branch = choose_skill
+
+    coord = make_coordinator(app, Refuses(app), CoordinatorConfig(frozen=True, autonomous=True))
+    empty = coord.run_instance(app.sample_instance(3))
+    assert not empty.success and empty.reason == "no_edges" and empty.would_ask_network == 1
+    # teach it, then test autonomously: with enough answers nothing would ask and it solves the task
+    teacher = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(novelty_threshold=3.0))
+    for seed in range(40):
+        teacher.run_instance(app.sample_instance(seed))
+    coord.gtn, coord.branch_selectors = teacher.gtn, teacher.branch_selectors
+    results = [coord.run_instance(app.sample_instance(1000 + s)) for s in range(10)]
+    assert all(r.success for r in results)
+    for r in results:
+        assert r.network_queries == r.branch_queries == 0
+        assert r.would_ask_network == sum(s.edge_would_ask for s in r.steps)
+        assert r.would_ask_branch == sum(s.branch_would_ask for s in r.steps)
+        assert all(s.skill_correct for s in r.steps)  # checked against the expert at every step
+
+
+def test_a_contradicting_answer_is_asked_again_and_the_majority_learned():
+    """With ``confirm_below``, an answer the data give little probability is confirmed before it is learned:
+    a slip (wrong first answer, right ones after) is not taught; each repeat counts as a human input."""
+    app = ToyApp()
+
+    class SlipsOnce(SimulatedOperator):
+        slipped = False
+
+        def choose_branch(self, skill, state, goal, candidates):
+            right = super().choose_branch(skill, state, goal, candidates)
+            if not self.slipped and skill == "pick":
+                self.slipped = True
+                return "left" if right == "right" else "right"
+            return right
+
+    coord = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(novelty_threshold=3.0))
+    for seed in range(20):  # consistent data first
+        coord.run_instance(app.sample_instance(seed))
+    coord.operator = SlipsOnce(app)
+    coord.config = CoordinatorConfig(rho_branch=0.999999, confirm_below=0.15)  # pick always asks; p(slip) 0.08
+    before = coord.branch_selectors["pick"].n_samples
+    result = coord.run_instance(app.sample_instance(5))
+    assert coord.operator.slipped and result.success
+    assert result.confirmations == 2  # the repeat disagreed with the slip, so a third answer decided
+    sel = coord.branch_selectors["pick"]
+    assert sel.n_samples == before + 1 and sel.y[-1] == app.expert_decision(*_start(app, 5))[1]
+    assert result.human_inputs == result.network_queries + result.branch_queries + 2
+
+
+def _start(app: ToyApp, seed: int):
+    inst = app.sample_instance(seed)
+    return inst.initial, inst.goal

@@ -59,6 +59,9 @@ class CoordinatorConfig:
         frozen: test phase, no learning.
         autonomous: nobody is asked: a decision that would query acts on the selector's own best
             choice and is counted as "would ask" (the test phase's default; the paper's "full autonomy").
+        confirm_below: beyond the paper, against wrong answers: an answer the selector gives a probability
+            below this is asked again (majority of three if the two disagree) before it is learned
+            (None disables; the paper: None).
         learn_stop: when the task is solved, add the sample ``(h(s_G, s_G), stop)`` to the last node
             (the plan's final triple, eq. 7) without asking.
         checkpoint_every: write a checkpoint every this many episodes (with a journal).
@@ -71,6 +74,7 @@ class CoordinatorConfig:
     novelty_threshold: float | None = None
     frozen: bool = False
     autonomous: bool = False
+    confirm_below: float | None = None
     learn_stop: bool = True
     checkpoint_every: int = 1
 
@@ -97,6 +101,7 @@ class Decision:
     corrected: bool = False  # the operator overrode a confident choice
     correct: bool | None = None  # the final choice vs the ground truth (None: unknown)
     own_correct: bool | None = None  # the selector's own best choice vs the ground truth
+    confirmations: int = 0  # extra questions asked to confirm a contradicting answer
     decision_s: float = 0.0
     refit_s: float = 0.0
 
@@ -153,6 +158,7 @@ class EpisodeResult:
     wrong_branch_answers: int = 0
     would_ask_network: int = 0  # autonomous mode: decisions below the bound (or novel) that went ahead
     would_ask_branch: int = 0
+    confirmations: int = 0  # repeated questions about a contradicting answer (each is a human input)
     wrong_would_ask: int = 0  # autonomous mode: would-ask decisions whose choice differs from the truth
     plan: list[tuple[str, str | None]] = dataclasses.field(default_factory=list)
     # method-specific numbers (e.g. TMP search time and rollouts, MAN rules fired); plain JSON values
@@ -164,8 +170,11 @@ class EpisodeResult:
 
     @property
     def human_inputs(self) -> int:
-        """Queries plus corrections."""
-        return self.network_queries + self.branch_queries + self.skill_corrections + self.branch_corrections
+        """Queries, corrections and confirmations."""
+        return (
+            self.network_queries + self.branch_queries + self.skill_corrections + self.branch_corrections
+            + self.confirmations
+        )
 
     @property
     def lowest_confidence(self) -> float:
@@ -380,15 +389,33 @@ class Coordinator:
             self.operator.notify("decision", **event, choice=choice, confidence=decision.confidence)
         else:
             self.operator.notify("query", **event)
-            if kind == "skill":
-                answer = self.operator.choose_skill(ctx["state"], ctx["goal"], probs)
-            else:
-                answer = self.operator.choose_branch(ctx["skill"], ctx["state"], ctx["goal"], probs)
-            decision.choice, decision.queried = self._validate(kind, ctx, answer), True
+            answer = self._ask(kind, ctx, probs)
+            decision.queried = True
+            bound = self.config.confirm_below
+            if bound is not None and probs.get(answer, 0.0) < bound and selector is not None and selector.n_samples:
+                # The answer contradicts what the data say with confidence: ask again before learning it,
+                # and take the majority of three when the two answers disagree.
+                answers = [answer]
+                while len(answers) < 3 and (len(answers) == 1 or answers[0] != answers[1]):
+                    self.operator.notify("query", **dict(event, reason="confirm", previous=answers[-1]))
+                    answers.append(self._ask(kind, ctx, probs))
+                    self._journal(episode=ctx["episode"], step=ctx["step"], kind=f"confirm_{kind}",
+                                  node=ctx["node"], skill=ctx["skill"], answer=answers[-1], features=None,
+                                  state=None, candidates=probs, human=True, learn=ctx["learn"])
+                decision.confirmations = len(answers) - 1
+                answer = max(set(answers), key=lambda a: (answers.count(a), -answers[::-1].index(a)))
+            decision.choice = answer
             decision.refit_s += self._teach(kind, ctx, decision.choice, x, probs)
         if truth is not None and decision.choice is not None:
             decision.correct = decision.choice == truth
         return decision
+
+    def _ask(self, kind: str, ctx: Mapping[str, Any], probs: Mapping[str, float]) -> str:
+        if kind == "skill":
+            answer = self.operator.choose_skill(ctx["state"], ctx["goal"], probs)
+        else:
+            answer = self.operator.choose_branch(ctx["skill"], ctx["state"], ctx["goal"], probs)
+        return self._validate(kind, ctx, answer)
 
     def _validate(self, kind: str, ctx: Mapping[str, Any], answer: str) -> str:
         return self._validate_skill(answer) if kind == "skill" else self._validate_branch(ctx["skill"], answer)
@@ -416,6 +443,7 @@ class Coordinator:
         wrong = decision.correct is False  # the final choice, after any answer
         plural = "skills" if prefix == "network" else "branches"
         kind = "skill" if prefix == "network" else "branch"
+        res.confirmations += decision.confirmations
         if decision.queried:
             setattr(res, f"{prefix}_queries", getattr(res, f"{prefix}_queries") + 1)
             if wrong:

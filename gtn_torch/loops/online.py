@@ -36,8 +36,8 @@ from gtn_torch.errors import GtnInputError
 from gtn_torch.loops.dashboard import log_episode, summary_table, write_layout
 
 TEST_MODES = ("autonomous", "assisted")
-HUMAN_KINDS_NETWORK = ("skill", "correct_skill")
-HUMAN_KINDS_BRANCH = ("branch", "correct_branch")
+HUMAN_KINDS_NETWORK = ("skill", "correct_skill", "confirm_skill")
+HUMAN_KINDS_BRANCH = ("branch", "correct_branch", "confirm_branch")
 
 
 @dataclasses.dataclass
