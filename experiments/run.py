@@ -208,7 +208,8 @@ def print_summary(summary: dict) -> None:
 def main(cfg: DictConfig) -> float:
     summary = run(cfg)
     print_summary(summary)
-    print(json.dumps(json_safe({k: v for k, v in summary.items() if k not in ("blocks", "query_reasons")})))
+    bulky = ("blocks", "query_reasons", "test_decisions")
+    print(json.dumps(json_safe({k: v for k, v in summary.items() if k not in bulky})))
     headline = summary["test_autonomous_success"] if summary["test_mode"] == "autonomous" else math.nan
     return float(headline)
 

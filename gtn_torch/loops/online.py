@@ -365,7 +365,20 @@ class OnlineLearningLoop:
             "solution_s_per_task_p95": _quantile(list(solution_s), 0.95),
             "wall_s": wall_s,
             "blocks": blocks,
+            # held-out decisions for calibration: [confidence of the choice, correct vs the ground truth]
+            "test_decisions": _decisions(test),
         }
+
+
+def _decisions(results: Sequence[EpisodeResult]) -> dict[str, list[list[float]]]:
+    """Test-phase decisions with a known ground truth, per selector kind: ``[confidence, correct]``."""
+    out: dict[str, list[list[float]]] = {"edge": [], "branch": []}
+    for step in (s for r in results for s in r.steps):
+        if step.skill_correct is not None and step.edge_reason != "no_edges":
+            out["edge"].append([step.edge_confidence, float(step.skill_correct)])
+        if step.branch_correct is not None and step.branch_reason not in (None, "single_branch"):
+            out["branch"].append([step.branch_confidence, float(step.branch_correct)])
+    return out
 
 
 def _quantile(values: Sequence[float], q: float) -> float:
