@@ -224,8 +224,8 @@ def test_frozen_mode_counts_needs_human_and_learns_nothing():
     # learn only from lying-cap-to-peg tasks: pick -> drop is unknown
     for seed in range(4):
         coord.run_instance(app.sample_instance(seed, to_peg=True, standing=False))
-    before = {k: s.state_dict() for k, s in coord.gtn.selectors.items()}
-    branch_before = {k: s.state_dict() for k, s in coord.branch_selectors.items()}
+    before = {k: s.to_json_dict() for k, s in coord.gtn.selectors.items()}
+    branch_before = {k: s.to_json_dict() for k, s in coord.branch_selectors.items()}
     edges_before = coord.gtn.edge_list()
     coord.config = CoordinatorConfig(frozen=True, novelty_threshold=3.0)
     r = coord.run_instance(app.sample_instance(99, to_peg=False, standing=False))
@@ -235,8 +235,8 @@ def test_frozen_mode_counts_needs_human_and_learns_nothing():
     assert pick_step.node == "pick" and pick_step.edge_queried and pick_step.edge_reason == "novel"
     assert r.network_queries == sum(s.edge_reason != "confident" for s in r.steps) >= 1
     # nothing learned: same data, same edges
-    assert {k: s.state_dict() for k, s in coord.gtn.selectors.items()} == before
-    assert {k: s.state_dict() for k, s in coord.branch_selectors.items()} == branch_before
+    assert {k: s.to_json_dict() for k, s in coord.gtn.selectors.items()} == before
+    assert {k: s.to_json_dict() for k, s in coord.branch_selectors.items()} == branch_before
     assert coord.gtn.edge_list() == edges_before and ("pick", "drop") not in edges_before
 
 
@@ -313,12 +313,12 @@ def test_corrective_operator_fixes_confident_wrong_decisions():
     plain = make_coordinator(app, SimulatedOperator(app))
     plain.gtn = coord.gtn
     plain.branch_selectors = coord.branch_selectors
-    state_dicts = {k: s.state_dict() for k, s in coord.gtn.selectors.items()}
+    state_dicts = {k: s.to_json_dict() for k, s in coord.gtn.selectors.items()}
     r1 = plain.run_instance(app.sample_instance(1, to_peg=True, standing=True))
     assert r1.confident_wrong_skills >= 1 and r1.skill_corrections == 0
     # a corrective operator overrides it and the override is learned
     for k, s in coord.gtn.selectors.items():
-        s.load_state_dict(state_dicts[k])
+        s.load_json_dict(state_dicts[k])
     fix = make_coordinator(app, CorrectiveOperator(app))
     fix.gtn, fix.branch_selectors = coord.gtn, coord.branch_selectors
     r2 = fix.run_instance(app.sample_instance(1, to_peg=True, standing=True))

@@ -109,12 +109,12 @@ def test_novelty_is_min_chebyshev_distance_in_scaled_units():
 def test_state_dict_round_trip_through_json():
     X, y, Xq = make_data(5, 25, 4, 3)
     sel = LogisticSelector(l2=0.5, min_std=1e-2).fit(X, y)
-    again = selector_from_state(json.loads(json.dumps(sel.state_dict())))
+    again = selector_from_state(json.loads(json.dumps(sel.to_json_dict())))
     assert isinstance(again, LogisticSelector) and again.l2 == 0.5 and again.min_std == 1e-2
     assert again.y == sel.y and torch.equal(again.X, sel.X)
     for xq in Xq:
         assert torch.equal(again.predict_proba(torch.tensor(xq)), sel.predict_proba(torch.tensor(xq)))
-    bad = sel.state_dict()
+    bad = sel.to_json_dict()
     bad["format_version"] = 99
     with pytest.raises(ModelFormatError, match="format_version"):
         selector_from_state(bad)
@@ -155,7 +155,7 @@ def test_gaussian_precondition_selector():
     sel.add_sample(_state(0.5), "l")  # recorded, does not change the likelihood model
     torch.testing.assert_close(sel.predict_proba(_state(0.3)), p)
     assert sel.n_samples == 1 and sel.novelty(_state(5.0)) == 0.0
-    again = selector_from_state(json.loads(json.dumps(sel.state_dict())), loglik_fn=loglik)
+    again = selector_from_state(json.loads(json.dumps(sel.to_json_dict())), loglik_fn=loglik)
     assert again.y == ["l"] and torch.equal(again.predict_proba(_state(0.3)), p)
     with pytest.raises(GtnInputError, match="expects a State"):
         sel.predict_proba(torch.zeros(3))
@@ -177,5 +177,5 @@ def test_per_class_novelty_is_min_over_that_class():
             np.min(np.max(np.abs(xq - X) / scale, axis=1)), rel=1e-12
         )
     assert sel.novelty(torch.tensor(Xq[0]), "never_seen") == float("inf")
-    again = selector_from_state(json.loads(json.dumps(sel.state_dict())))
+    again = selector_from_state(json.loads(json.dumps(sel.to_json_dict())))
     assert again.novelty_per_class is True

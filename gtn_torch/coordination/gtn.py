@@ -63,6 +63,9 @@ class GeometricTaskNetwork:
         selector_params: Mapping[str, Any] | None = None,
         nodes: Sequence[str] = (),
     ) -> None:
+        selector_params = dict(selector_params or {})
+        # a config's edge_params may name the type (configs/selector/*.yaml): it wins over the default
+        selector_type = str(selector_params.pop("selector_type", selector_type))
         if selector_type not in SELECTORS:
             raise GtnInputError(f"selector_type: expected one of {sorted(SELECTORS)}, got {selector_type!r}")
         if SELECTORS[selector_type].needs_state:
@@ -107,7 +110,9 @@ class GeometricTaskNetwork:
     def selector(self, node: str) -> Selector:
         """The edge selector of ``node`` (created empty on first use)."""
         if node not in self.selectors:
-            self.selectors[node] = SELECTORS[self.selector_type](**self.selector_params)
+            self.selectors[node] = sel = SELECTORS[self.selector_type](**self.selector_params)
+            if hasattr(sel, "set_blocks") and hasattr(self.feature, "blocks"):
+                sel.set_blocks(self.feature.blocks(node))  # named feature blocks (ARD, explanations)
         return self.selectors[node]
 
     # ------------------------------------------------------------- learning
@@ -234,7 +239,7 @@ class GeometricTaskNetwork:
             "selector_params": dict(self.selector_params),
             "nodes": list(self.nodes),
             "edges": {k: list(v) for k, v in self.edges.items()},
-            "selectors": {k: s.state_dict() for k, s in self.selectors.items()},
+            "selectors": {k: s.to_json_dict() for k, s in self.selectors.items()},
         }
 
     @classmethod

@@ -103,7 +103,7 @@ class Journal:
             "format_version": FORMAT_VERSION,
             "journal_lines": self.n_lines,
             "gtn": gtn.state_dict(),
-            "branch_selectors": {k: s.state_dict() for k, s in branch_selectors.items()},
+            "branch_selectors": {k: s.to_json_dict() for k, s in branch_selectors.items()},
             "meta": dict(meta or {}),
         }
         atomic_write_text(self.checkpoint_path, json.dumps(state, default=_json_default))

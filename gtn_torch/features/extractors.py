@@ -205,6 +205,14 @@ class FactEncoder:
     def config(self) -> dict:
         return dict(self.schema)
 
+    def blocks(self, prefix: str = "fact") -> list[tuple[str, int]]:
+        """``[(f"{prefix}/{name}", size)]`` in feature order (a categorical fact is one block)."""
+        return [(f"{prefix}/{n}", len(k) if isinstance(k, list) else 1) for n, k in self.schema.items()]
+
+
+def _transform_blocks(name: str, rotation: str) -> list[tuple[str, int]]:
+    return [(f"{name}/translation", 3), (f"{name}/rotation", rotation_dim(rotation))]
+
 
 def _objects_of(
     skill_or_node: SkillSpec | str, objects_by_node: Mapping[str, Sequence[str]]
@@ -274,6 +282,12 @@ class FeatureExtractor(abc.ABC):
     def config(self) -> dict:
         """JSON-serialisable constructor arguments plus ``"type"``."""
 
+    def blocks(self, skill_or_node: SkillSpec | str) -> list[tuple[str, int]]:
+        """``[(name, size)]``: the feature's named blocks in order, sizes summing to :meth:`dim`
+        (one relative frame's translation or rotation, one fact, ...); used by selectors for ARD priors
+        and explanations. Default: one block per coordinate."""
+        return [(f"x[{j}]", 1) for j in range(self.dim(skill_or_node))]
+
 
 class RelativeFrameChain(FeatureExtractor):
     """Branch-selector feature ``v = (F_01, ..., F_(P-1)P, facts)`` (eq. 4).
@@ -335,6 +349,16 @@ class RelativeFrameChain(FeatureExtractor):
             return torch.cat([t.reshape(-1), fold_transform(t, self.rotation).reshape(-1)])
         return t.reshape(-1)
 
+    def chain_blocks(self, objects: Sequence[str], prefix: str = "") -> list[tuple[str, int]]:
+        """Blocks of :meth:`chain`: ``"{prefix}{a}->{b}/translation"``, ``.../rotation`` per transform, then
+        ``.../fold`` (6) per transform with ``fold``; frame ``ee`` is the end-effector."""
+        frames = ["ee", *objects]
+        pairs = [f"{prefix}{a}->{b}" for a, b in zip(frames[:-1], frames[1:])]
+        out = [blk for p in pairs for blk in _transform_blocks(p, self.rotation)]
+        if self.fold:
+            out += [(f"{p}/fold", 6) for p in pairs]
+        return out
+
     def chain_dim(self, n_objects: int) -> int:
         return n_objects * (3 + rotation_dim(self.rotation) + (6 if self.fold else 0))
 
@@ -351,6 +375,14 @@ class RelativeFrameChain(FeatureExtractor):
     def dim(self, skill_or_node: SkillSpec | str) -> int:
         n = len(_objects_of(skill_or_node, self.objects_by_node))
         return self.chain_dim(n) + int(self.include_gripper) + self.facts.dim
+
+    def blocks(
+        self, skill_or_node: SkillSpec | str, prefix: str = "", fact_prefix: str = "fact"
+    ) -> list[tuple[str, int]]:
+        out = self.chain_blocks(_objects_of(skill_or_node, self.objects_by_node), prefix)
+        if self.include_gripper:
+            out.append((f"{prefix}gripper", 1))
+        return out + self.facts.blocks(fact_prefix)
 
     def config(self) -> dict:
         return {
@@ -467,6 +499,22 @@ class EdgeFeature(FeatureExtractor):
         pairs = (n + 1) * n * 3 * (2 if self.fold else 1) if self.current_positions else 0
         return (n + 1) * per + 1 + self.facts.dim + self._chain.dim(skill_or_node) + pairs
 
+    def blocks(self, skill_or_node: SkillSpec | str) -> list[tuple[str, int]]:
+        """``to_goal/{frame}/...`` (and ``.../fold``), ``gripper``, ``fact/...``, the goal's chain
+        ``goal/{a}->{b}/...`` and ``goal_fact/...``, then ``pos/{i}_in_{j}`` (and ``pos_abs/...``)."""
+        frames = ["ee", *_objects_of(skill_or_node, self.objects_by_node)]
+        out = [blk for f in frames for blk in _transform_blocks(f"to_goal/{f}", self.rotation)]
+        if self.fold:
+            out += [(f"to_goal/{f}/fold", 6) for f in frames]
+        out += [("gripper", 1), *self.facts.blocks("fact")]
+        out += self._chain.blocks(skill_or_node, prefix="goal/", fact_prefix="goal_fact")
+        if self.current_positions and len(frames) > 1:
+            pairs = [f"{frames[i]}_in_{frames[j]}" for j in range(len(frames)) for i in range(len(frames)) if i != j]
+            out += [(f"pos/{p}", 3) for p in pairs]
+            if self.fold:
+                out += [(f"pos_abs/{p}", 3) for p in pairs]
+        return out
+
     def config(self) -> dict:
         return {
             "type": type(self).__name__,
@@ -520,6 +568,15 @@ class FullState(FeatureExtractor):
     def dim(self, skill_or_node: SkillSpec | str | None = None) -> int:
         one = (1 + len(self.objects)) * (3 + rotation_dim(self.rotation)) + 1 + self.facts.dim
         return one * (2 if self.with_goal else 1)
+
+    def blocks(self, skill_or_node: SkillSpec | str | None = None) -> list[tuple[str, int]]:
+        """``ee/...``, ``gripper``, ``{object}/...``, ``fact/...`` (then the same with ``goal/``)."""
+        def one(p: str) -> list[tuple[str, int]]:
+            out = [*_transform_blocks(f"{p}ee", self.rotation), (f"{p}gripper", 1)]
+            out += [blk for o in self.objects for blk in _transform_blocks(f"{p}{o}", self.rotation)]
+            return out + self.facts.blocks(f"{p}fact")
+
+        return one("") + (one("goal/") if self.with_goal else [])
 
     def config(self) -> dict:
         return {

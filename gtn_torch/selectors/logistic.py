@@ -18,13 +18,14 @@ from typing import Any
 
 import torch
 
-from gtn_torch.errors import GtnInputError
-from gtn_torch.selectors.base import Selector, register_selector
+from gtn_torch.errors import GtnInputError, ModelFormatError
+from gtn_torch.selectors.base import Selector, check_shape, register_selector
 
 
 @register_selector
 class LogisticSelector(Selector):
-    """OvR L2 logistic regression (see module docstring).
+    """OvR L2 logistic regression (see module docstring). Buffers: ``W`` (K', d + 1), ``mean``,
+    ``std`` (d,); ``fit_classes`` (the K' classes with samples) is extra state.
 
     Args:
         classes: initial class names.
@@ -53,10 +54,10 @@ class LogisticSelector(Selector):
         self.min_std = float(min_std)
         self.max_iter = int(max_iter)
         self.tol = float(tol)
-        self.mean = torch.zeros(0, dtype=torch.float64)
-        self.std = torch.ones(0, dtype=torch.float64)
+        self.register_buffer("mean", torch.zeros(0, dtype=torch.float64))  # (d,)
+        self.register_buffer("std", torch.ones(0, dtype=torch.float64))  # (d,)
         self.fit_classes: list[str] = []  # classes with samples, rows of W
-        self.W = torch.zeros(0, 1, dtype=torch.float64)  # (K', d + 1), last column = intercept
+        self.register_buffer("W", torch.zeros(0, 1, dtype=torch.float64))  # (K', d + 1), last column = intercept
         self.n_iter = 0
 
     def hyperparameters(self) -> dict:
@@ -116,25 +117,31 @@ class LogisticSelector(Selector):
         out[idx] = p
         return out
 
-    def _model_state(self) -> dict:
-        return {
-            "fit_classes": list(self.fit_classes),
-            "W": self.W.tolist(),
-            "mean": self.mean.tolist(),
-            "std": self.std.tolist(),
-            "n_iter": self.n_iter,
-        }
+    _model_buffers = ("W", "mean", "std")
 
-    def _load_model_state(self, state: Any) -> None:
-        if not state:
-            return
-        self.fit_classes = list(state["fit_classes"])
-        W = torch.tensor(state["W"], dtype=torch.float64)
-        self.W = W.reshape(len(self.fit_classes), -1) if W.numel() else torch.zeros(0, (self.dim or 0) + 1)
-        self.W = self.W.to(torch.float64)
-        self.mean = torch.tensor(state["mean"], dtype=torch.float64)
-        self.std = torch.tensor(state["std"], dtype=torch.float64)
+    def _extra_model_state(self) -> dict:
+        return {"fit_classes": list(self.fit_classes), "n_iter": self.n_iter}
+
+    def _load_extra_model_state(self, state: Any) -> None:
+        fit_classes = state.get("fit_classes", [])
+        unknown = [c for c in fit_classes if c not in self.classes]
+        if unknown:
+            raise ModelFormatError(f"selector state 'model.fit_classes': {unknown} are not in 'classes'")
+        self.fit_classes = list(fit_classes)
         self.n_iter = int(state.get("n_iter", 0))
+        if self.W.numel() == 0:
+            self.W = torch.zeros(len(self.fit_classes) if len(self.fit_classes) > 1 else 0, (self.dim or 0) + 1,
+                                 dtype=torch.float64)
+
+    def _check_model(self) -> None:
+        if len(self.fit_classes) < 2:
+            return
+        d = self.dim or 0
+        check_shape("model.W", self.W, (len(self.fit_classes), d + 1))
+        check_shape("model.mean", self.mean, (d,))
+        check_shape("model.std", self.std, (d,))
+        if d and not bool((self.std > 0).all()):
+            raise ModelFormatError("selector state 'model.std': expected positive scales")
 
 
 def _objective(Z: torch.Tensor, S: torch.Tensor, W: torch.Tensor, l2: float) -> torch.Tensor:

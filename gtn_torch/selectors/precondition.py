@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-from gtn_torch.errors import GtnInputError
+from gtn_torch.errors import GtnInputError, ModelFormatError
 from gtn_torch.selectors.base import Selector, register_selector
 from gtn_torch.state import State
 
@@ -95,16 +95,21 @@ class GaussianPreconditionSelector(Selector):
     def X(self) -> torch.Tensor:
         return torch.zeros(len(self._y), 0, dtype=torch.float64)
 
-    def state_dict(self) -> dict:
-        out = super().state_dict()
+    def to_json_dict(self) -> dict:
+        out = super().to_json_dict()
         out["X"] = [[] for _ in self._y]
         out["model"] = {"states": list(self._states)}
         return out
 
-    def _load_model_state(self, state: Any) -> None:
-        self._states = list(state.get("states", []))
-        self._X = []
+    def _extra_model_state(self) -> dict:
+        return {"states": list(self._states)}
 
-    def load_state_dict(self, state: Mapping) -> None:
-        super().load_state_dict(state)
-        self._X = []
+    def _load_extra_model_state(self, state: Any) -> None:
+        self._states = list(state.get("states", []))
+
+    def _check_loaded(self) -> None:
+        if len(self._states) != len(self._y):
+            raise ModelFormatError(
+                f"selector state 'model.states': {len(self._states)} states but {len(self._y)} labels"
+            )
+        self.train_X = torch.zeros(0, 0, dtype=torch.float64)
