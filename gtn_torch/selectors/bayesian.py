@@ -150,9 +150,13 @@ class BayesianLogisticSelector(Selector):
     # -------------------------------------------------------------- blocks
     def set_blocks(self, blocks: Sequence[Sequence[Any]] | None) -> None:
         """Name the feature's blocks ``[[name, size], ...]`` (sizes summing to ``d``); refits if fitted."""
-        self.blocks = _blocks_of(blocks)
+        old, self.blocks = self.blocks, _blocks_of(blocks)
         if self.dim is not None:
-            self.block_layout(self.dim)
+            try:
+                self.block_layout(self.dim)
+            except GtnInputError:
+                self.blocks = old
+                raise
         if self._y:
             self.refit()
 
