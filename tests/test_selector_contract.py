@@ -206,16 +206,19 @@ def test_laplace_covariance_is_the_inverse_autograd_hessian():
         torch.testing.assert_close(sel.cov[r], torch.linalg.inv(H))
 
 
-def test_predictive_is_the_probit_formula():
+@pytest.mark.parametrize("combine", ["odds", "ovr"])
+def test_predictive_is_the_probit_formula(combine):
     X, y, Xq = data(3)
-    sel = BayesianLogisticSelector(open_set=False).fit(X, y)
+    sel = BayesianLogisticSelector(combine=combine).fit(X, y)
     x = torch.tensor(Xq[0])
     z = sel._standardise(x)
     q = torch.stack([
         torch.sigmoid((sel.W[r] @ z) / torch.sqrt(1 + math.pi * (z @ sel.cov[r] @ z) / 8))
-        for r in range(len(sel.fit_classes))
+        for r in range(len(sel.fit_classes) + 1)  # the taught classes, then the unseen alternative
     ])
-    torch.testing.assert_close(sel.predict_proba(x), q / q.sum())
+    s = q / (1 - q) if combine == "odds" else q
+    torch.testing.assert_close(sel.predict_proba(x), s[:-1] / s.sum())
+    assert sel.proba_other(x) == pytest.approx(float(s[-1] / s.sum()), abs=1e-12)
 
 
 def test_confidence_falls_away_from_data_and_rises_with_answers():
@@ -239,10 +242,11 @@ def test_single_taught_class_is_not_certain():
     x = torch.tensor([0.1, 0.2], dtype=torch.float64)
     sel.add_sample(x, "a")
     p1 = sel.predict(x)[1]
-    assert p1 < 0.8 and sel.proba_other(x) == pytest.approx(1 - p1)
-    for _ in range(4):
+    assert p1 < 0.85 and sel.proba_other(x) == pytest.approx(1 - p1)
+    assert sel.predict(x + 0.05)[1] < 0.8  # one scale unit away it asks again
+    for _ in range(2):
         sel.add_sample(x + 0.01, "a")
-    assert sel.predict(x)[1] > 0.8  # consistent answers make it confident near them ...
+    assert sel.predict(x)[1] > 0.85  # consistent answers make it confident near them ...
     assert sel.predict(x + 1.0)[1] < 0.8  # ... but not far away
     # the plain logistic selector is certain after one answer (the paper's behaviour)
     assert LogisticSelector().fit(x[None], ["a"]).predict(x)[1] == 1.0

@@ -16,14 +16,21 @@ The MAP weights come from a batched Newton solve; the Laplace posterior is ``N(w
 approximation ``q_r = sigma(mu / sqrt(1 + pi s^2 / 8))``, ``mu = w_r . z~``, ``s^2 = z~^T H_r^-1 z~``: the
 variance grows away from the data, so the confidence falls there, and it shrinks as answers arrive.
 
+**One distribution from the rows.** The rows are independent binary models ("is it class k?"); exactly one
+answer is right, so ``combine="odds"`` conditions on that event: ``p_k ~ q_k / (1 - q_k)`` (the product of
+row ``k`` true and all others false, divided by the factor common to all classes). Normalising the ``q_k``
+themselves (``combine="ovr"``, scikit-learn's OvR) adds up the "rest" mass of every row and leaves even
+well-taught multi-class nodes near 0.7; on synthetic decision streams (benchmarks/selector_calibration.py)
+its ECE was 0.21 against 0.05 for the odds.
+
 **Classes without samples, and the unseen alternative.** A class with no sample is a row whose targets are
 all 0: it is fitted like the others (its intercept goes down as samples of other classes arrive) and all
 such classes share that row. With ``open_set=True`` (edge selectors: a node may have a successor not yet
-taught) one more such row stands for "an alternative not in ``classes``". The scores are normalised over
-the classes *and* that alternative, as OvR does, so ``predict_proba`` sums to ``1 - proba_other(x)``. With a
-single taught class this is what keeps the robot asking: after one answer P ~ 0.7, after 2-3 consistent
-answers near the same feature it passes 0.8, and far from them both rows fall back towards their prior and
-P falls towards 1/2. Branch selectors have a closed set of branches (``open_set=False``).
+taught) one more such row stands for "an alternative not in ``classes``", normalised with the classes, so
+``predict_proba`` sums to ``1 - proba_other(x)``. This is what keeps a node with one taught successor
+asking: with the defaults, after one answer P = 0.80 at that very feature and 0.78 one ``scale_floor``
+away (so it asks again), after two answers 0.89 there, and 0.6 half a metre away: far from the answers
+both rows fall back towards their prior. Branch selectors have a closed set of branches (``open_set=False``).
 
 **Relevance (ARD).** The prior precisions are shared by the blocks of the feature (each relative frame's
 translation / rotation, each fact; :meth:`set_blocks`, or one block per coordinate). With two or more taught
@@ -63,6 +70,9 @@ def _blocks_of(blocks: Any) -> list[tuple[str, int]] | None:
     return out
 
 
+COMBINE = ("odds", "ovr")
+
+
 @register_selector
 class BayesianLogisticSelector(Selector):
     """Laplace / probit OvR logistic selector with ARD over feature blocks (module docstring).
@@ -74,9 +84,12 @@ class BayesianLogisticSelector(Selector):
     Args:
         classes: initial class names.
         prior_precision: initial (and, without ARD, fixed) weight precision in standardised units, > 0.
-        intercept_precision: precision of the intercept's zero-mean prior, > 0 (weak: 0.1 = std 3.2).
+        intercept_precision: precision of the intercept's zero-mean prior, > 0 (0.3 = std 1.8; it sets how
+            fast consistent answers make a one-class node confident, see the module docstring).
         scale_floor: ``s0`` of the standardisation (feature units), > 0.
         open_set: reserve probability for an alternative not in ``classes`` (see module docstring).
+        combine: ``"odds"`` (default) or ``"ovr"``: how the rows' scores become one distribution
+            (module docstring).
         ard: update the block precisions by the evidence fixed point (needs >= 2 taught classes).
         ard_iters: evidence / Laplace alternations per refit.
         alpha_bounds: ``[min, max]`` of the block precisions.
@@ -91,12 +104,13 @@ class BayesianLogisticSelector(Selector):
         self,
         classes: Iterable[str] = (),
         prior_precision: float = 1.0,
-        intercept_precision: float = 0.1,
+        intercept_precision: float = 0.3,
         scale_floor: float = 0.05,
         open_set: bool = True,
+        combine: str = "odds",
         ard: bool = True,
         ard_iters: int = 8,
-        alpha_bounds: Sequence[float] = (0.1, 100.0),
+        alpha_bounds: Sequence[float] = (0.1, 10.0),
         blocks: Sequence[Sequence[Any]] | None = None,
         max_iter: int = 100,
         tol: float = 1e-9,
@@ -111,12 +125,15 @@ class BayesianLogisticSelector(Selector):
         lo, hi = (float(a) for a in alpha_bounds)
         if not 0 < lo <= prior_precision <= hi < math.inf:
             raise GtnInputError(f"alpha_bounds: expected 0 < min <= prior_precision <= max < inf, got {alpha_bounds}")
+        if combine not in COMBINE:
+            raise GtnInputError(f"combine: expected one of {COMBINE}, got {combine!r}")
         if int(ard_iters) < 0 or int(max_iter) < 1:
             raise GtnInputError(f"ard_iters >= 0 and max_iter >= 1 expected, got {ard_iters}, {max_iter}")
         self.prior_precision = float(prior_precision)
         self.intercept_precision = float(intercept_precision)
         self.scale_floor = float(scale_floor)
         self.open_set = bool(open_set)
+        self.combine = str(combine)
         self.ard = bool(ard)
         self.ard_iters = int(ard_iters)
         self.alpha_bounds = (lo, hi)
@@ -137,6 +154,7 @@ class BayesianLogisticSelector(Selector):
             "intercept_precision": self.intercept_precision,
             "scale_floor": self.scale_floor,
             "open_set": self.open_set,
+            "combine": self.combine,
             "ard": self.ard,
             "ard_iters": self.ard_iters,
             "alpha_bounds": list(self.alpha_bounds),
@@ -248,6 +266,8 @@ class BayesianLogisticSelector(Selector):
             m = K + int(self.open_set)
             return torch.full((K,), 1.0 / m, dtype=torch.float64), torch.tensor(float(self.open_set) / m)
         q, _ = self._scores(x)
+        if self.combine == "odds":
+            q = q / (1.0 - q).clamp_min(1e-300)  # odds: P(row k true, all others false), up to one factor
         q_absent = q[-1] if self.has_absent_row else torch.tensor(0.0, dtype=torch.float64)
         out = q_absent.repeat(K)
         for r, c in enumerate(self.fit_classes):
