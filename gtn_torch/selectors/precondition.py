@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-from gtn_torch.errors import GtnInputError
+from gtn_torch.errors import GtnInputError, ModelFormatError
 from gtn_torch.selectors.base import Selector, register_selector
 from gtn_torch.state import State
 
@@ -65,8 +65,9 @@ class GaussianPreconditionSelector(Selector):
         self._states.append(state.to_dict())
         if self.feature_fn is not None:
             feature = self._check_x(self.feature_fn(state))
+            prev = self.train_X if self._y else torch.zeros(0, feature.shape[0], dtype=torch.float64)
             self.dim = feature.shape[0]
-            self._X.append(feature.clone())
+            self.train_X = torch.cat([prev, feature[None].clone()])
         self._y.append(y)
         self.fitted = True
 
@@ -105,10 +106,23 @@ class GaussianPreconditionSelector(Selector):
             return 0.0
         return super().novelty(self.feature_fn(self._check_state(x)), label)
 
-    def state_dict(self) -> dict:
-        out = super().state_dict()
+    def to_json_dict(self) -> dict:
+        out = super().to_json_dict()
+        if self.feature_fn is None:
+            out["X"] = [[] for _ in self._y]
         out["model"] = {"states": list(self._states)}
         return out
 
-    def _load_model_state(self, state: Any) -> None:
+    def _extra_model_state(self) -> dict:
+        return {"states": list(self._states)}
+
+    def _load_extra_model_state(self, state: Any) -> None:
         self._states = list(state.get("states", []))
+
+    def _check_loaded(self) -> None:
+        if len(self._states) != len(self._y):
+            raise ModelFormatError(
+                f"selector state 'model.states': {len(self._states)} states but {len(self._y)} labels"
+            )
+        if self.train_X.numel() == 0:
+            self.train_X = torch.zeros(0, 0, dtype=torch.float64)

@@ -1,0 +1,9 @@
+# Bayesian one-vs-rest logistic edge selectors; open set: a node may have a successor not yet taught, so it
+# keeps asking until the answers agree.
+selector_type: BayesianLogisticSelector
+params:
+  prior_precision: 1.0
+  intercept_precision: 0.3
+  scale_floor: 0.05
+  open_set: true
+  ard: true
