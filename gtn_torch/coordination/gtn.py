@@ -193,31 +193,105 @@ class GeometricTaskNetwork:
             g.add_edge(u, v, samples=self.selectors[u].class_counts().get(v, 0))
         return g
 
-    def draw(self, path_or_ax: Any = None):
-        """Draw the network (networkx + matplotlib, Agg). ``path_or_ax``: a file path (saved), an
-        Axes (drawn into) or None; returns the matplotlib Figure."""
+    def layers(self) -> dict[str, int]:
+        """Layer of each node for drawing: the longest path from ``start`` over the network with the
+        edges that close a cycle left out (depth-first from ``start``); ``stop`` is last, and nodes
+        not reachable from ``start`` follow it."""
+        g = {n: [v for v in self.successors(n)] for n in self.nodes}
+        acyclic: dict[str, list[str]] = {n: [] for n in self.nodes}
+        colour: dict[str, int] = {}  # 1: on the DFS stack, 2: done
+
+        def visit(u: str) -> None:
+            colour[u] = 1
+            for v in g.get(u, []):
+                if colour.get(v) == 1:
+                    continue  # a back edge: drawn, but not used for the layers
+                acyclic[u].append(v)
+                if v not in colour:
+                    visit(v)
+            colour[u] = 2
+
+        order = [START, *[n for n in self.nodes if n != START]]
+        for n in order:
+            if n not in colour and n in g:
+                visit(n)
+        layer = {n: 0 for n in self.nodes}
+        changed = True
+        while changed:  # longest path on a DAG: relax until no change (at most |V| rounds)
+            changed = False
+            for u in self.nodes:
+                for v in acyclic[u]:
+                    if layer[v] < layer[u] + 1:
+                        layer[v], changed = layer[u] + 1, True
+        if STOP in layer:
+            layer[STOP] = max([layer[n] + 1 for n in self.nodes if n != STOP] + [layer[STOP]])
+        return layer
+
+    def draw(self, path_or_ax: Any = None, edge_values: Mapping[tuple[str, str], str] | None = None):
+        """Draw the network left to right in layers (:meth:`layers`), nodes as labelled boxes that do
+        not overlap, each edge labelled with its sample count (or ``edge_values[(u, v)]``).
+
+        ``path_or_ax``: a file path (saved), an Axes (drawn into) or None; returns the Figure.
+        """
         import matplotlib
 
         if isinstance(path_or_ax, (str, os.PathLike)) or path_or_ax is None:
             matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
-        import networkx as nx
+        from matplotlib.patches import FancyArrowPatch
 
-        g = self.to_networkx()
+        layer = self.layers()
+        columns: dict[int, list[str]] = {}
+        for n in self.nodes:
+            columns.setdefault(layer[n], []).append(n)
+        # order each column by the mean row of its predecessors (fewer crossings), then by name
+        row: dict[str, float] = {}
+        preds: dict[str, list[str]] = {n: [] for n in self.nodes}
+        for u, v in self.edge_list():
+            preds[v].append(u)
+        for k in sorted(columns):
+            def key(n: str) -> tuple[float, str]:
+                placed = [row[p] for p in preds[n] if p in row]
+                return (sum(placed) / len(placed) if placed else 0.0, n)
+
+            col = sorted(columns[k], key=key)
+            for i, n in enumerate(col):
+                row[n] = i - (len(col) - 1) / 2
+        pos = {n: (2.0 * layer[n], -1.2 * row[n]) for n in self.nodes}
+        n_cols = max(columns) + 1 if columns else 1
+        n_rows = max((len(c) for c in columns.values()), default=1)
         if path_or_ax is None or isinstance(path_or_ax, (str, os.PathLike)):
-            fig, ax = plt.subplots(figsize=(6, 4))
+            fig, ax = plt.subplots(figsize=(max(4.0, 1.9 * n_cols), max(2.5, 1.0 * n_rows + 1.2)))
         else:
             ax = path_or_ax
             fig = ax.figure
-        try:
-            pos = nx.nx_agraph.graphviz_layout(g, prog="dot")
-        except Exception:  # pygraphviz is optional; fall back to a pure-Python layout
-            pos = nx.kamada_kawai_layout(g) if g.number_of_nodes() > 2 else nx.circular_layout(g)
-        colors = ["#9ecae1" if n in (START, STOP) else "#fdd49e" for n in g.nodes]
-        nx.draw_networkx(g, pos, ax=ax, node_color=colors, node_size=900, font_size=8, arrows=True)
-        nx.draw_networkx_edge_labels(
-            g, pos, ax=ax, edge_labels=nx.get_edge_attributes(g, "samples"), font_size=7
-        )
+        counts = {u: self.selectors[u].class_counts() if u in self.selectors else {} for u in self.nodes}
+        for u, v in self.edge_list():
+            (x0, y0), (x1, y1) = pos[u], pos[v]
+            back = layer[v] <= layer[u]
+            rad = 0.35 if back else (0.12 if abs(y1 - y0) < 1e-9 and x1 - x0 > 2.1 else 0.0)
+            ax.add_patch(
+                FancyArrowPatch(
+                    (x0, y0), (x1, y1), connectionstyle=f"arc3,rad={rad}", arrowstyle="-|>", mutation_scale=12,
+                    shrinkA=26, shrinkB=26, color="#555555" if not back else "#b35806", lw=1.0, zorder=1,
+                )
+            )
+            label = edge_values.get((u, v)) if edge_values else None
+            label = str(counts[u].get(v, 0)) if label is None else label
+            # the label sits on the arc's midpoint (offset for a curved arc)
+            mx, my = (x0 + x1) / 2, (y0 + y1) / 2
+            if rad:
+                mx, my = mx + rad * (y1 - y0) / 2 * -1, my + rad * (x1 - x0) / 2
+            ax.text(mx, my, label, fontsize=7, ha="center", va="center", zorder=3,
+                    bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none"))
+        for n, (x, y) in pos.items():
+            fc = "#9ecae1" if n in (START, STOP) else "#fdd49e"
+            ax.text(x, y, n, fontsize=8, ha="center", va="center", zorder=4,
+                    bbox=dict(boxstyle="round,pad=0.4", fc=fc, ec="#444444"))
+        ax.set_xlim(-1.0, 2.0 * (n_cols - 1) + 1.0)
+        ys = [y for _, y in pos.values()] or [0.0]
+        ax.set_ylim(min(ys) - 0.9, max(ys) + 0.9)
+        ax.set_title("task network (edge label: samples of the source node's selector)", fontsize=8)
         ax.set_axis_off()
         if isinstance(path_or_ax, (str, os.PathLike)):
             fig.savefig(path_or_ax, bbox_inches="tight")
