@@ -11,7 +11,9 @@ scene. The coordination layer codes against this interface only:
 * ``expert_decision(state, goal)``: the ground-truth operator, the correct next ``(skill, branch)``;
 * ``skill_effect_reached(skill, branch, before, after)``: did one execution do what the skill is for;
 * ``expert_reference(skill, branch, state, goal, rng)``: the scripted demonstrator's execution;
-* ``make_backend()``: a fresh backend for this cell.
+* ``make_backend()``: a fresh backend for this cell;
+* ``describe(state, goal)`` / ``describe_skills()``: what the operator console says about a state and
+  the skills, in words.
 """
 
 from __future__ import annotations
@@ -127,6 +129,45 @@ class Application(abc.ABC):
     @abc.abstractmethod
     def make_backend(self) -> Backend:
         """A fresh backend of this cell (``reset(instance)`` lays out an instance)."""
+
+    # -- the operator console ------------------------------------------------------------------------
+    def fixtures(self) -> dict[str, Any]:
+        """Fixed objects name -> (7,) pose (``fixture_poses()`` of a subclass; none by default)."""
+        poses = getattr(self, "fixture_poses", None)
+        return dict(poses()) if callable(poses) else {}
+
+    def describe(self, state: State, goal: State) -> list[str]:
+        """What drives the next decision, in words, one line each: the facts and each movable
+        object's position relative to its nearest fixture (cm, world axes) and to its goal.
+        Subclasses say more (named regions, orientations)."""
+        fixtures = self.fixtures()
+        lines = []
+        if state.facts:
+            lines.append("facts: " + ", ".join(f"{k} = {v}" for k, v in state.facts.items()))
+        if goal.facts:
+            lines.append("goal facts: " + ", ".join(f"{k} = {v}" for k, v in goal.facts.items()))
+        for name, pose in state.objects.items():
+            if name in fixtures:
+                continue
+            p = np.asarray(pose[:3].tolist())
+            near = [(float(np.linalg.norm(p - np.asarray(f[:3], dtype=float))), n) for n, f in fixtures.items()]
+            text = f"{name}:"
+            if near:
+                d, f_name = min(near)
+                off = 100 * (p - np.asarray(fixtures[f_name][:3], dtype=float))
+                text += f" {100 * d:.1f} cm from {f_name} (dx {off[0]:+.1f}, dy {off[1]:+.1f}, dz {off[2]:+.1f} cm)"
+            if name in goal.objects:
+                g = np.asarray(goal.objects[name][:3].tolist())
+                text += f", {100 * float(np.linalg.norm(p - g)):.1f} cm from its goal"
+            lines.append(text)
+        return lines
+
+    def describe_skills(self) -> dict[str, tuple[str, dict[str, str]]]:
+        """Help text: skill -> (what it does, {branch: when it is the right one})."""
+        return {
+            name: (f"acts on {', '.join(spec.objects) or 'the robot'}", {b: "" for b in spec.branches})
+            for name, spec in self.skills.items()
+        }
 
     # -- helpers shared by subclasses -----------------------------------------------------------------
     def check_skill(self, skill: str, branch: str) -> SkillSpec:
