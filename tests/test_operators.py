@@ -32,24 +32,37 @@ def terminal(answers: str, **kw) -> tuple[TerminalOperator, io.StringIO]:
 CANDS = {"drop": 0.3, "attach": 0.6}
 
 
+def option_lines(text: str) -> list[str]:
+    return [ln.strip() for ln in text.splitlines() if ln.strip()[:3].strip(". ").isdigit()]
+
+
 def test_terminal_enter_takes_the_suggestion_and_shows_the_summary():
     op, out = terminal("\n")
     assert op.choose_skill(INST.initial, INST.goal, CANDS) == "attach"
     text = out.getvalue()
     assert "Which skill next?" in text and "cap" in text and "standing=" in text
-    # candidates first by probability, then every other option, numbered
-    lines = [ln.strip() for ln in text.splitlines() if ln.strip()[:3].strip(". ").isdigit()]
-    assert [ln.split()[1] for ln in lines] == ["attach", "drop", "pick", "re_orient", STOP]
-    assert "<- suggestion" in lines[0]
+    # stable numbers: the application's skill order, then stop (not sorted by probability)
+    lines = option_lines(text)
+    assert [ln.split()[1] for ln in lines] == [*APP.skills, STOP]
+    assert "<- suggestion" in lines[[*APP.skills].index("attach")]
+
+
+def test_terminal_option_numbers_do_not_change_between_prompts():
+    listings = []
+    for cands in (CANDS, {"pick": 0.9, "drop": 0.05}, {}):
+        op, out = terminal("\n" if cands else "1\n")
+        op.choose_skill(INST.initial, INST.goal, cands)
+        listings.append([ln.split()[:2] for ln in option_lines(out.getvalue())])
+    assert listings[0] == listings[1] == listings[2]
 
 
 def test_terminal_numbers_names_typos_help_case():
     op, out = terminal("pik\n9\n?\n3\n")
-    assert op.choose_skill(INST.initial, INST.goal, CANDS) == "pick"  # option 3
+    assert op.choose_skill(INST.initial, INST.goal, CANDS) == [*APP.skills, STOP][2]  # option 3
     text = out.getvalue()
     assert "unknown answer 'pik'; did you mean 'pick'?" in text
     assert "no option number 9: choose 1..5" in text
-    assert "options: attach, drop, pick, re_orient, stop" in text
+    assert "options:" in text and "quit stops here" in text and "resume" in text
     op, _ = terminal("  DROP \n")
     assert op.choose_skill(INST.initial, INST.goal, CANDS) == "drop"
 
@@ -58,8 +71,9 @@ def test_terminal_branch_and_no_suggestion():
     op, out = terminal("\nright\n")
     assert op.choose_branch("pick", INST.initial, INST.goal, {}) == "right"
     assert "there is no suggestion here" in out.getvalue()
-    op, _ = terminal("1\n")
-    assert op.choose_branch("pick", INST.initial, INST.goal, {"right": 0.4, "left": 0.6}) == "left"
+    op, _ = terminal("1\n")  # option 1 is the skill's first branch, whatever the probabilities
+    first = APP.skills["pick"].branches[0]
+    assert op.choose_branch("pick", INST.initial, INST.goal, {"right": 0.4, "left": 0.6}) == first
 
 
 def test_terminal_eof_and_quit_abort_cleanly():
@@ -136,3 +150,112 @@ def test_replay_operator_reproduces_a_journaled_session(tmp_path):
     mismatch = ReplayOperator(live_dir / "journal.jsonl")
     with pytest.raises(GtnInputError, match="journal answer 0 is of kind 'skill'"):
         mismatch.choose_branch("pick", INST.initial, INST.goal, {})
+
+
+def test_terminal_says_phase_node_and_why_it_asks():
+    op, out = terminal("\n")
+    op.notify("phase", phase="learning", n_episodes=3)
+    op.on_step(0, 1)
+    op.notify("query", phase="learning", episode=0, step=1, kind="skill", node="pick", reason="low_confidence",
+              candidates=CANDS, bound=0.8, explanation=None, state=INST.initial, goal=INST.goal)
+    op.choose_skill(INST.initial, INST.goal, CANDS)
+    text = out.getvalue()
+    assert "LEARNING PHASE: 3 problems" in text
+    assert "[learning | episode 0, step 1] Which skill next after pick?" in text
+    assert "why I ask: not confident: the best candidate's p=0.60 is not above the bound 0.80" in text
+    op.notify("phase", phase="test", n_episodes=2)
+    op.on_step(0, 0)
+    op.notify("decision", phase="test", episode=0, step=0, kind="skill", node="start", reason="confident",
+              candidates={"pick": 0.97}, bound=0.8, choice="pick", confidence=0.97)
+    op.notify("decision", phase="test", episode=0, step=0, kind="branch", skill="pick", reason="confident",
+              candidates={"left": 0.91, "right": 0.09}, bound=0.8, choice="left", confidence=0.91)
+    op.notify("outcome", phase="test", episode=0, step=0, skill="pick", branch="left", aborted=False,
+              effect_reached=False)
+    op.notify("episode_end", phase="test", episode=0, success=True, reason="solved", n_steps=3)
+    text = out.getvalue()
+    assert "TEST PHASE: 2 new problems" in text
+    assert "robot: at start -> skill pick (p=0.97, confident)" in text
+    assert "robot: branch of pick -> left (p=0.91, confident)" in text
+    assert "ran pick/left: effect NOT reached" in text
+    assert "test episode 0: SOLVED after 3 skills" in text
+
+
+def test_terminal_override_of_a_confident_suggestion_is_reported():
+    cands = {"attach": 0.95, "drop": 0.05}
+    for answer, overridden in (("drop\n", True), ("\n", False), ("attach\n", False)):
+        op, out = terminal(answer)
+        op.notify("query", kind="skill", node="pick", reason="novel", candidates=cands, bound=0.8, phase="learning")
+        got = op.choose_skill(INST.initial, INST.goal, cands)
+        assert got == answer.strip() or (answer == "\n" and got == "attach")
+        assert op.last_override is overridden and len(op.overrides) == int(overridden)
+        assert ("a correction" in out.getvalue()) is overridden
+        assert "unlike every example" in out.getvalue()
+    # below the bound a different answer is an ordinary answer, not an override
+    op, _ = terminal("drop\n")
+    op.notify("query", kind="skill", node="pick", reason="low_confidence", candidates=CANDS, bound=0.8)
+    assert op.choose_skill(INST.initial, INST.goal, CANDS) == "drop" and not op.overrides
+
+
+def test_terminal_long_names_keep_their_columns():
+    from gtn_torch.skills.spec import SkillSpec
+
+    skills = {"a_very_long_skill_name": SkillSpec("a_very_long_skill_name", ("cap",)), "go": SkillSpec("go", ("cap",))}
+    out = io.StringIO()
+    op = TerminalOperator(skills, io.StringIO("\n"), out)
+    op.choose_skill(INST.initial, INST.goal, {"go": 0.5, "a_very_long_skill_name": 0.5})
+    lines = option_lines(out.getvalue())
+    cols = {ln.index("p=") for ln in lines}
+    assert len(cols) == 1 and all(ln.split()[1] + " " in ln for ln in lines)
+
+
+def test_terminal_with_an_application_describes_in_words_and_explains_in_help():
+    from gtn_torch.backends.mujoco.apps.bin_sorting import BinSorting, pick_branch, wall_distances
+
+    app = BinSorting()
+    seen = set()
+    for seed in range(40):
+        inst = app.sample_instance(seed)
+        lines = app.describe(inst.initial, inst.goal)
+        skill, branch = app.expert_decision(inst.initial, inst.goal)
+        box = inst.initial.object_pose("box").numpy()
+        text = " | ".join(lines)
+        # the named region agrees with the expert's decision rules (an independent classification)
+        if skill == "press_shift":
+            c = branch[-2:]
+            assert f"({'+' if c[0] == 'p' else '-'}x, {'+' if c[1] == 'p' else '-'}y) corner" in text
+        elif pick_branch(box) == "centre":
+            assert "centre region" in text
+        else:
+            wall = pick_branch(box)[-2:]
+            assert f"near the {'+' if wall[1] == 'p' else '-'}{wall[0]} wall" in text
+            assert f"{100 * wall_distances(box)[wall]:.1f}" in text
+        face = inst.initial.facts["barcode_face"]
+        assert {"top": "barcode up", "bottom": "barcode down", "side": "barcode on a side"}[face] in text
+        seen.add(skill)
+    assert seen == {"press_shift", "pick_bin"}
+    out = io.StringIO()
+    op = TerminalOperator(app.skills, io.StringIO("?\n2\n"), out, application=app)
+    inst = app.sample_instance(0)
+    assert op.choose_branch("pick_bin", inst.initial, inst.goal, {}) == app.skills["pick_bin"].branches[1]
+    text = out.getvalue()
+    assert "pos (" not in text and "- box: in the source bin" in text
+    assert "the box is near the -x wall: the tool tilts away from it" in text
+
+
+def test_assembly_describe_names_orientation_and_boundary():
+    from gtn_torch.backends.mujoco.apps.assembly import Assembly
+
+    app = Assembly()
+    for seed in range(30):
+        inst = app.sample_instance(seed)
+        text = " | ".join(app.describe(inst.initial, inst.goal))
+        case = inst.info["case"]
+        expected = {"lying_left": "opening toward +y", "lying_right": "opening toward -y",
+                    "standing_boundary": "at the boundary", "standing": "cap standing"}[case]
+        assert expected in text, (case, text)
+        assert ("inspection ok" in text) is bool(inst.initial.facts["inspection_ok"])
+
+
+def test_replay_refuses_a_missing_file(tmp_path):
+    with pytest.raises(GtnInputError, match="nothing.jsonl: no journal file"):
+        ReplayOperator(tmp_path / "nothing.jsonl")

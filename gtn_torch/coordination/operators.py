@@ -161,37 +161,67 @@ def _fmt_pose(p) -> str:
 
 
 def state_summary(state: State, goal: State | None = None) -> str:
-    """Short text: gripper, objects (current -> goal position), facts."""
-    lines = [f"  robot   {_fmt_pose(state.ee_pose)}  gripper {state.gripper:.2f}"]
+    """Short text: gripper, objects (current -> goal position), facts; names padded to the longest."""
+    width = max([5, *(len(n) for n in state.objects)]) + 2
+    lines = [f"  {'robot':<{width}}{_fmt_pose(state.ee_pose)}  gripper {state.gripper:.2f}"]
     for name, pose in state.objects.items():
-        line = f"  {name:<8}{_fmt_pose(pose)}"
+        line = f"  {name:<{width}}{_fmt_pose(pose)}"
         if goal is not None and name in goal.objects:
             g = goal.objects[name]
             line += f"   goal pos ({float(g[0]):+.3f}, {float(g[1]):+.3f}, {float(g[2]):+.3f})"
         lines.append(line)
     if state.facts:
-        lines.append("  facts   " + ", ".join(f"{k}={v}" for k, v in state.facts.items()))
+        lines.append(f"  {'facts':<{width}}" + ", ".join(f"{k}={v}" for k, v in state.facts.items()))
     if goal is not None and goal.facts:
-        lines.append("  goal    " + ", ".join(f"{k}={v}" for k, v in goal.facts.items()))
+        lines.append(f"  {'goal':<{width}}" + ", ".join(f"{k}={v}" for k, v in goal.facts.items()))
     return "\n".join(lines)
+
+
+PHASE_WORDS = {"learning": "learning", "train": "learning", "test": "test"}
+
+
+def reason_text(reason: str | None, candidates: Mapping[str, float], bound: float | None) -> str:
+    """Why the robot asks, in words."""
+    best = max(candidates.values()) if candidates else None
+    if reason == "no_edges":
+        return "this node has not been taught yet: it knows no next skill"
+    if reason == "low_confidence":
+        b = f" is not above the bound {bound:.2f}" if bound is not None else " is too low"
+        return f"not confident: the best candidate's p={best:.2f}{b}" if best is not None else "not confident"
+    if reason == "few_samples":
+        return "confident, but the selector has seen too few examples to trust it"
+    if reason == "novel":
+        return "confident, but this situation is unlike every example taught here (novelty check)"
+    return "reason not reported"
 
 
 class TerminalOperator(Operator):
     """A person at a text terminal.
 
-    Each query shows a state summary and the numbered options: the selector's candidates first (by
-    probability), then every other valid option. The answer may be a name, a number, or Enter for
-    the suggestion (the most probable candidate). ``?`` / ``help`` lists the options; a typo is
-    answered with a hint and the question is asked again. ``quit`` or end of input raises
-    :class:`OperatorAborted` (the journal already holds every earlier answer, so a session can be
-    resumed). With ``confirm_confident=True`` confident decisions are shown too and may be overridden
-    (the correction channel); Enter keeps them.
+    Each question says the phase, which node asks and why (from the coordinator's ``notify("query")``),
+    what drives the decision in words (``application.describe(state, goal)``; raw poses without an
+    application) and the numbered options with the selector's probabilities. Option numbers are
+    stable: the application's skill order then ``stop``, or the skill's branch order. The answer may
+    be a name, a number, or Enter for the suggestion (the most probable candidate). ``?`` / ``help``
+    explains every option (``application.describe_skills()``) and the commands; a typo is answered
+    with a hint and the question is asked again. ``quit`` or end of input raises
+    :class:`OperatorAborted` (the journal already holds every earlier answer: run again with the same
+    output directory to resume). Between questions one line per autonomous decision and per outcome,
+    and a banner when a phase starts.
+
+    An answer that differs from a suggestion the selector was confident about (``p > bound``, asked
+    because of ``few_samples`` / ``novel``) is an override: it is announced and appended to
+    ``overrides`` (and ``last_override`` says whether the latest answer was one), so a coordinator can
+    count it as a correction. With ``confirm_confident=True`` confident decisions are shown too and may
+    be overridden (the correction channel); Enter keeps them.
 
     Args:
         skills: skill name -> SkillSpec (the valid skills and their branches).
         input_stream, output_stream: text streams (``sys.stdin`` / ``sys.stdout`` by default).
         confirm_confident: ask for a confirmation of confident decisions.
         max_attempts: invalid answers tolerated per question before aborting.
+        application: optional :class:`~gtn_torch.backends.application.Application` for ``describe``
+            and ``describe_skills``.
     """
 
     is_human = True
@@ -203,17 +233,70 @@ class TerminalOperator(Operator):
         output_stream: TextIO | None = None,
         confirm_confident: bool = False,
         max_attempts: int = 20,
+        application: Any = None,
     ) -> None:
         self.skills = dict(skills)
         self.input = input_stream if input_stream is not None else sys.stdin
         self.output = output_stream if output_stream is not None else sys.stdout
         self.confirm_confident = bool(confirm_confident)
         self.max_attempts = int(max_attempts)
+        self.application = application
         self._where = ""
+        self._phase = "learning"
+        self._query: dict[str, Any] | None = None
+        self.overrides: list[dict[str, Any]] = []
+        self.last_override = False
+        names = [*self.skills, STOP, *(b for spec in self.skills.values() for b in spec.branches)]
+        self._width = max(len(n) for n in names) + 2
 
+    # ------------------------------------------------------------ events
     def on_step(self, episode: int, step: int) -> None:
-        self._where = f"[episode {episode}, step {step}] "
+        self._where = f"[{PHASE_WORDS.get(self._phase, self._phase)} | episode {episode}, step {step}] "
 
+    def notify(self, event: str, **info: Any) -> None:
+        if event == "phase":
+            self._phase = str(info.get("phase", self._phase))
+            n = info.get("n_episodes")
+            bar = "=" * 72
+            if PHASE_WORDS.get(self._phase) == "test":
+                text = (f"TEST PHASE: {n} new problems; nothing is learned, the robot acts alone and "
+                        "notes where it would have asked")
+            else:
+                text = f"LEARNING PHASE: {n} problems; the robot asks when it is not sure, you answer"
+            self._print(f"{bar}\n{text}\n{bar}")
+        elif event == "query":
+            self._query = dict(info)
+            self._phase = str(info.get("phase", self._phase))
+        elif event == "decision":
+            self._phase = str(info.get("phase", self._phase))
+            self._print(self._decision_line(info))
+        elif event == "outcome":
+            skill, branch = info.get("skill"), info.get("branch")
+            reached = info.get("effect_reached")
+            if info.get("aborted"):
+                what = "aborted"
+            elif reached is None:
+                what = "done"
+            else:
+                what = "effect reached" if reached else "effect NOT reached"
+            self._print(f"    ran {skill}/{branch}: {what}")
+        elif event == "episode_end":
+            ok = "SOLVED" if info.get("success") else f"not solved ({info.get('reason')})"
+            self._print(
+                f"--- {PHASE_WORDS.get(str(info.get('phase')), info.get('phase'))} episode "
+                f"{info.get('episode')}: {ok} after {info.get('n_steps')} skills"
+            )
+
+    def _decision_line(self, info: Mapping[str, Any]) -> str:
+        conf = info.get("confidence")
+        conf_s = f"p={float(conf):.2f}" if conf is not None else ""
+        if info.get("kind") == "branch":
+            if info.get("reason") == "single_branch":
+                return f"    robot: {info.get('skill')} has one branch: {info.get('choice')}"
+            return f"    robot: branch of {info.get('skill')} -> {info.get('choice')} ({conf_s}, confident)"
+        return f"    robot: at {info.get('node')} -> skill {info.get('choice')} ({conf_s}, confident)"
+
+    # ------------------------------------------------------------ text
     def _print(self, text: str = "") -> None:
         self.output.write(text + "\n")
         self.output.flush()
@@ -225,6 +308,36 @@ class TerminalOperator(Operator):
             raise OperatorAborted("operator input ended (EOF)")
         return line.strip()
 
+    def _situation(self, state: State, goal: State | None) -> None:
+        describe = getattr(self.application, "describe", None)
+        if describe is not None and goal is not None:
+            for line in describe(state, goal):
+                self._print(f"  - {line}")
+        else:
+            self._print(state_summary(state, goal))
+
+    def _help(self, listing: list[str], kind: str, skill: str | None) -> None:
+        texts = {}
+        if self.application is not None and hasattr(self.application, "describe_skills"):
+            texts = self.application.describe_skills()
+        self._print("options:")
+        for i, name in enumerate(listing, 1):
+            if kind == "branch" and skill in texts:
+                desc = texts[skill][1].get(name, "")
+            elif name == STOP:
+                desc = "the task is done (or cannot be finished): end the episode"
+            else:
+                desc = texts.get(name, ("", {}))[0]
+                branches = texts.get(name, ("", {}))[1]
+                more = "; ".join(f"{b}: {t}" for b, t in branches.items() if t)
+                desc = f"{desc} [{more}]" if more else desc
+            self._print(f"  {i:>2}. {name:<{self._width}}{desc}")
+        self._print(
+            "commands: a number or a name answers; Enter takes the suggestion; ? shows this help;\n"
+            "          quit stops here (every answer so far is in the journal: run again with the same\n"
+            "          output directory to resume)"
+        )
+
     def _ask(
         self,
         question: str,
@@ -234,58 +347,85 @@ class TerminalOperator(Operator):
         options: list[str],
         suggestion: str | None,
         allow_keep: bool = False,
+        kind: str = "skill",
+        skill: str | None = None,
     ) -> str | None:
-        ordered = sorted(candidates, key=lambda k: -candidates[k])
-        listing = ordered + [o for o in options if o not in candidates]
+        listing = list(options) + [c for c in candidates if c not in options]  # stable numbers
+        query = self._query if self._query is not None and self._query.get("kind") == kind else None
+        self._query = None
         self._print(f"{self._where}{question}")
-        self._print(state_summary(state, goal))
+        if query is not None and not allow_keep:
+            self._print(f"  why I ask: {reason_text(query.get('reason'), candidates, query.get('bound'))}")
+        self._situation(state, goal)
         self._show(listing, candidates, suggestion)
+        self.last_override = False
         for _ in range(self.max_attempts):
-            prompt = "answer (name, number, Enter = " + (f"'{suggestion}'" if suggestion else "no default")
-            self.output.write(prompt + ", ? = help): ")
+            prompt = "answer (number or name, Enter = " + (f"'{suggestion}'" if suggestion else "no default")
+            self.output.write(prompt + ", ? = help, quit): ")
             self.output.flush()
             ans = self._readline()
+            choice = None
             if ans == "":
-                if suggestion is not None:
-                    return None if allow_keep else suggestion
-                self._print("there is no suggestion here: type a name or a number")
-                continue
+                if suggestion is None:
+                    self._print("there is no suggestion here: type a name or a number")
+                    continue
+                choice = suggestion
             low = ans.lower()
-            if low in ("?", "help", "h"):
-                self._print("options: " + ", ".join(listing))
-                self._show(listing, candidates, suggestion)
+            if choice is None and low in ("?", "help", "h"):
+                self._help(listing, kind, skill)
                 continue
-            if low in ("q", "quit", "exit", "abort"):
+            if choice is None and low in ("q", "quit", "exit", "abort"):
                 raise OperatorAborted("operator quit")
-            if ans.isdigit():
+            if choice is None and ans.isdigit():
                 k = int(ans)
-                if 1 <= k <= len(listing):
-                    choice = listing[k - 1]
-                    return None if (allow_keep and choice == suggestion) else choice
-                self._print(f"no option number {k}: choose 1..{len(listing)}")
-                continue
-            matches = [o for o in listing if o.lower() == low]
-            if matches:
-                return None if (allow_keep and matches[0] == suggestion) else matches[0]
-            close = difflib.get_close_matches(low, [o.lower() for o in listing], n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
-            self._print(f"unknown answer {ans!r}{hint} (type ? for the options)")
+                if not 1 <= k <= len(listing):
+                    self._print(f"no option number {k}: choose 1..{len(listing)}")
+                    continue
+                choice = listing[k - 1]
+            if choice is None:
+                matches = [o for o in listing if o.lower() == low]
+                if not matches:
+                    close = difflib.get_close_matches(low, [o.lower() for o in listing], n=1)
+                    hint = f"; did you mean '{close[0]}'?" if close else ""
+                    self._print(f"unknown answer {ans!r}{hint} (type ? for the options)")
+                    continue
+                choice = matches[0]
+            if allow_keep:
+                return None if choice == suggestion else choice
+            self._note_override(kind, skill, choice, suggestion, candidates, query)
+            return choice
         raise OperatorAborted(f"no valid answer after {self.max_attempts} attempts")
+
+    def _note_override(self, kind, skill, choice, suggestion, candidates, query) -> None:
+        bound = query.get("bound") if query is not None else None
+        if suggestion is None or choice == suggestion or bound is None:
+            return
+        p = float(candidates.get(suggestion, 0.0))
+        if p > float(bound):
+            self.last_override = True
+            self.overrides.append(
+                {"kind": kind, "skill": skill, "suggestion": suggestion, "answer": choice, "p": p, "bound": bound}
+            )
+            self._print(f"  noted: you overrode '{suggestion}' (p={p:.2f} > bound {float(bound):.2f}): a correction")
 
     def _show(self, listing: list[str], candidates: Mapping[str, float], suggestion: str | None) -> None:
         for i, name in enumerate(listing, 1):
             p = f"{candidates[name]:.2f}" if name in candidates else "  - "
             mark = "  <- suggestion" if name == suggestion else ""
-            self._print(f"  {i:>2}. {name:<16} p={p}{mark}")
+            self._print(f"  {i:>2}. {name:<{self._width}}p={p}{mark}")
 
     def choose_skill(self, state: State, goal: State, candidates: Mapping[str, float]) -> str:
         sugg = max(candidates, key=lambda k: candidates[k]) if candidates else None
-        return self._ask("Which skill next?", state, goal, candidates, [*self.skills, STOP], sugg)
+        node = self._query.get("node") if self._query else None
+        question = f"Which skill next{f' after {node}' if node else ''}?"
+        return self._ask(question, state, goal, candidates, [*self.skills, STOP], sugg)
 
     def choose_branch(self, skill: str, state: State, goal: State, candidates: Mapping[str, float]) -> str:
         sugg = max(candidates, key=lambda k: candidates[k]) if candidates else None
         branches = list(self.skills[skill].branches) if skill in self.skills else list(candidates)
-        return self._ask(f"Which branch of {skill!r}?", state, goal, candidates, branches, sugg)
+        return self._ask(
+            f"Which branch of {skill!r}?", state, goal, candidates, branches, sugg, kind="branch", skill=skill
+        )
 
     def correct(self, kind, state, goal, decision, candidates, skill=None):
         if not self.confirm_confident:
@@ -298,7 +438,7 @@ class TerminalOperator(Operator):
             question = (
                 f"The branch selector chose {decision!r} for {skill!r}. Enter keeps it, or give another:"
             )
-        return self._ask(question, state, goal, candidates, options, decision, allow_keep=True)
+        return self._ask(question, state, goal, candidates, options, decision, allow_keep=True, kind=kind, skill=skill)
 
 
 # ------------------------------------------------------------------------ replay
@@ -314,6 +454,8 @@ class ReplayOperator(Operator):
         from gtn_torch.coordination.journal import read_journal
 
         self.path = Path(path)
+        if not self.path.is_file():
+            raise GtnInputError(f"{self.path}: no journal file to replay (expected a journal.jsonl of a run)")
         self.lines = [r for r in read_journal(self.path) if r.get("human")]
         self.pos = 0
         self.fallback = fallback
