@@ -249,6 +249,11 @@ class TerminalOperator(Operator):
         names = [*self.skills, STOP, *(b for spec in self.skills.values() for b in spec.branches)]
         self._width = max(len(n) for n in names) + 2
 
+    @classmethod
+    def for_application(cls, application: Any, **kwargs: Any) -> TerminalOperator:
+        """A terminal operator that speaks the application's words (``describe``, ``describe_skills``)."""
+        return cls(application.skills, application=application, **kwargs)
+
     # ------------------------------------------------------------ events
     def on_step(self, episode: int, step: int) -> None:
         self._where = f"[{PHASE_WORDS.get(self._phase, self._phase)} | episode {episode}, step {step}] "
@@ -375,6 +380,8 @@ class TerminalOperator(Operator):
                 self._help(listing, kind, skill)
                 continue
             if choice is None and low in ("q", "quit", "exit", "abort"):
+                self._print("stopping: every answer so far is in the journal; run the same command again "
+                            "(same output directory) to resume")
                 raise OperatorAborted("operator quit")
             if choice is None and ans.isdigit():
                 k = int(ans)
