@@ -1,10 +1,21 @@
-"""Writes the notebooks of this folder (edit here, then run: python notebooks/build_notebooks.py)."""
+"""Writes notebooks 01-03 of this folder; ``--execute`` also runs them with small settings and stores
+their outputs (what a visitor of the repository sees).
 
+    PYTHONPATH=$PWD python notebooks/build_notebooks.py --execute
+
+Edit the cells here, not in the .ipynb files. Notebook 02 needs the bin-sorting demonstrations
+(recorded on first use into ``$GTN_CACHE``, default ``data_cache/``).
+"""
+
+import argparse
+import os
+import sys
 from pathlib import Path
 
 import nbformat as nbf
 
 out = Path(__file__).resolve().parent
+ROOT = out.parent
 
 
 def nb(cells):
@@ -47,7 +58,7 @@ teach = nb(
         ),
         (
             "code",
-            "import os, torch\nimport matplotlib.pyplot as plt\nfrom gtn_torch.backends.mujoco.apps import make_application\nfrom gtn_torch.coordination import CoordinatorConfig, SimulatedOperator\nfrom gtn_torch.features.factories import edge_feature, relative_frame_chain\nfrom gtn_torch.pipeline import SkillExecutor, build_coordinator, logistic_selector_factory, prepare_demonstrations, start_states_by_skill\nfrom gtn_torch.loops.figures import branch_selector_regions\ntorch.set_num_threads(1)\nSMALL = os.environ.get('GTN_NOTEBOOK_SMALL') == '1'\nCACHE = os.environ.get('GTN_CACHE', 'data_cache')\napp = make_application('bin_sorting')\ndemos, path = prepare_demonstrations(app, CACHE, demos_per_branch=1 if SMALL else 2)\nprint(len(demos), 'demonstrations from', path)",
+            "import os, torch\nimport matplotlib.pyplot as plt\nfrom gtn_torch.backends.mujoco.apps import make_application\nfrom gtn_torch.coordination import CoordinatorConfig, SimulatedOperator\nfrom gtn_torch.features.factories import edge_feature, relative_frame_chain\nfrom gtn_torch.pipeline import SkillExecutor, build_coordinator, logistic_selector_factory, prepare_demonstrations, start_states_by_skill\nfrom gtn_torch.loops.figures import branch_selector_regions\n%matplotlib inline\ntorch.set_num_threads(1)\nSMALL = os.environ.get('GTN_NOTEBOOK_SMALL') == '1'\nCACHE = os.environ.get('GTN_CACHE', 'data_cache')\napp = make_application('bin_sorting')\ndemos, path = prepare_demonstrations(app, CACHE, demos_per_branch=1 if SMALL else 2)\nprint(len(demos), 'demonstrations from', path)",
         ),
         (
             "code",
@@ -69,19 +80,45 @@ sweep = nb(
     [
         (
             "md",
-            "# Analyse a sweep\n\nReads the `summary.json` of every job of a sweep (`python experiments/run.py experiment=table1`), prints Table I with 95% intervals over seeds and draws Fig. 8 beside the paper's numbers.",
+            "# Analyse a sweep\n\nTable I with 95% intervals over seeds and Fig. 8 beside the paper's numbers. By default this reads the results committed in `docs/results/` (learned skills, 6 seeds, 2-core CPU); with `GTN_SWEEP_DIR` set to a sweep's output (`python experiments/run.py experiment=table1`) it builds them from that sweep's `summary.json` files.",
         ),
         (
             "code",
-            "import os, json\nfrom pathlib import Path\nfrom IPython.display import Image, Markdown, display\nfrom gtn_torch.reporting import report, load_summaries\nSWEEP = Path(os.environ.get('GTN_SWEEP_DIR', 'multirun/table1'))\nresult = report(SWEEP)\ndisplay(Markdown((SWEEP / 'table1.md').read_text()))",
+            "import csv, os\nfrom pathlib import Path\nimport matplotlib.pyplot as plt\nfrom IPython.display import Image, Markdown, display\nimport gtn_torch\nROOT = Path(gtn_torch.__file__).resolve().parents[1]\nSWEEP = os.environ.get('GTN_SWEEP_DIR')\nif SWEEP:\n    from gtn_torch.reporting import load_summaries, report\n    SWEEP = Path(SWEEP)\n    report(SWEEP)\n    table, fig8 = SWEEP / 'table1.md', SWEEP / 'fig8.png'\nelse:\n    RESULTS = ROOT / 'docs' / 'results'\n    table, fig8 = RESULTS / 'table1_learned_skills.md', RESULTS / 'fig8_learned_skills.png'\nprint('reading', table.relative_to(ROOT) if table.is_relative_to(ROOT) else table)\ndisplay(Markdown(table.read_text()))",
         ),
-        ("code", "display(Image(filename=str(SWEEP / 'fig8.png')))"),
+        ("code", "display(Image(filename=str(fig8)))"),
         (
             "code",
-            "from collections import defaultdict\nper_method = defaultdict(list)\nfor s in load_summaries(SWEEP):\n    per_method[(s['task'], s['method'])].append((s['seed'], s['human_inputs'], s['human_inputs_last5'], s['test_task_success']))\nfor key, rows in sorted(per_method.items()):\n    print(key, 'seed, inputs, inputs 16-20, test success:', sorted(rows))",
+            "if SWEEP:\n    from collections import defaultdict\n    per_method = defaultdict(list)\n    for s in load_summaries(SWEEP):\n        per_method[(s['task'], s['method'])].append((s['seed'], s['human_inputs'], s['human_inputs_last5'], s['test_task_success']))\n    for key, rows in sorted(per_method.items()):\n        print(key, 'seed, inputs, inputs 16-20, test success:', sorted(rows))\nelse:\n    rows = list(csv.DictReader((table.with_suffix('.csv')).open()))\n    for r in rows:\n        print((r['task'], r['method']), 'seeds', r['seeds'], 'inputs', round(float(r['human_inputs']), 1), 'test success', round(float(r['test_task_success']), 2))\n    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))\n    for ax, task in zip(axes, sorted({r['task'] for r in rows})):\n        sub = [r for r in rows if r['task'] == task and r['human_inputs']]\n        ax.bar([r['method'] for r in sub], [float(r['human_inputs']) for r in sub], yerr=[float(r['human_inputs_ci95'] or 0) for r in sub], capsize=3)\n        ax.set_title(f'{task}: human inputs in 20 executions (95% CI)', fontsize=9); ax.set_ylabel('inputs')\n    plt.tight_layout(); plt.show()",
         ),
     ]
 )
-for name, n in (("01_learn_a_skill", learn), ("02_teach_a_network", teach), ("03_analyse_a_sweep", sweep)):
-    nbf.write(n, out / f"{name}.ipynb")
-print("ok")
+NOTEBOOKS = (("01_learn_a_skill", learn), ("02_teach_a_network", teach), ("03_analyse_a_sweep", sweep))
+
+
+def execute(path: Path) -> None:
+    """Run a notebook top to bottom in a fresh kernel with small settings and store its outputs."""
+    from nbclient import NotebookClient
+
+    os.environ["GTN_NOTEBOOK_SMALL"] = "1"
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    os.environ.pop("MPLBACKEND", None)  # the kernel's inline backend stores the figures
+    os.environ.pop("GTN_SWEEP_DIR", None)
+    notebook = nbf.read(path, as_version=4)
+    NotebookClient(notebook, timeout=1200, kernel_name="python3", resources={"metadata": {"path": str(out)}}).execute()
+    nbf.write(notebook, path)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--execute", action="store_true", help="run the notebooks and store their outputs")
+    parser.add_argument("names", nargs="*", help="only these notebooks (e.g. 02_teach_a_network)")
+    args = parser.parse_args()
+    for name, n in NOTEBOOKS:
+        if args.names and name not in args.names:
+            continue
+        nbf.write(n, out / f"{name}.ipynb")
+        if args.execute:
+            print("executing", name, file=sys.stderr)
+            execute(out / f"{name}.ipynb")
+    print("ok")

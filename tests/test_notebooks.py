@@ -55,7 +55,18 @@ def test_analyse_a_sweep_notebook(tmp_path):
     assert (tmp_path / "sweep" / "fig8.png").exists()
 
 
+def test_analyse_notebook_reads_the_committed_results_by_default(tmp_path):
+    nb = run_notebook("03_analyse_a_sweep.ipynb", {"MPLBACKEND": "Agg"}, tmp_path)
+    text = outputs_text(nb)
+    assert "reading docs/results/table1_learned_skills.md" in text and "('bin_sorting', 'gtn')" in text
+
+
 @pytest.mark.parametrize("name", sorted(p.name for p in NOTEBOOKS.glob("*.ipynb")))
-def test_notebooks_are_stored_without_outputs(name):
+def test_notebooks_are_stored_with_outputs_and_a_figure(name):
+    """A visitor sees results without running anything (python notebooks/build_notebooks.py --execute)."""
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
-    assert all(not c.get("outputs") for c in nb.cells if c.cell_type == "code")
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert code and all(c.get("execution_count") for c in code), "not executed"
+    outputs = [o for c in code for o in c.get("outputs", [])]
+    assert not [o for o in outputs if o.get("output_type") == "error"]
+    assert any("image/png" in o.get("data", {}) for o in outputs), "no figure stored"

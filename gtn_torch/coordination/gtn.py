@@ -238,7 +238,6 @@ class GeometricTaskNetwork:
         if isinstance(path_or_ax, (str, os.PathLike)) or path_or_ax is None:
             matplotlib.use("Agg", force=False)
         import matplotlib.pyplot as plt
-        from matplotlib.patches import FancyArrowPatch
 
         layer = self.layers()
         columns: dict[int, list[str]] = {}
@@ -265,32 +264,34 @@ class GeometricTaskNetwork:
         else:
             ax = path_or_ax
             fig = ax.figure
-        counts = {u: self.selectors[u].class_counts() if u in self.selectors else {} for u in self.nodes}
-        for u, v in self.edge_list():
-            (x0, y0), (x1, y1) = pos[u], pos[v]
-            back = layer[v] <= layer[u]
-            rad = 0.35 if back else (0.12 if abs(y1 - y0) < 1e-9 and x1 - x0 > 2.1 else 0.0)
-            ax.add_patch(
-                FancyArrowPatch(
-                    (x0, y0), (x1, y1), connectionstyle=f"arc3,rad={rad}", arrowstyle="-|>", mutation_scale=12,
-                    shrinkA=26, shrinkB=26, color="#555555" if not back else "#b35806", lw=1.0, zorder=1,
-                )
-            )
-            label = edge_values.get((u, v)) if edge_values else None
-            label = str(counts[u].get(v, 0)) if label is None else label
-            # the label sits on the arc's midpoint (offset for a curved arc)
-            mx, my = (x0 + x1) / 2, (y0 + y1) / 2
-            if rad:
-                mx, my = mx + rad * (y1 - y0) / 2 * -1, my + rad * (x1 - x0) / 2
-            ax.text(mx, my, label, fontsize=7, ha="center", va="center", zorder=3,
-                    bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none"))
-        for n, (x, y) in pos.items():
-            fc = "#9ecae1" if n in (START, STOP) else "#fdd49e"
-            ax.text(x, y, n, fontsize=8, ha="center", va="center", zorder=4,
-                    bbox=dict(boxstyle="round,pad=0.4", fc=fc, ec="#444444"))
         ax.set_xlim(-1.0, 2.0 * (n_cols - 1) + 1.0)
         ys = [y for _, y in pos.values()] or [0.0]
         ax.set_ylim(min(ys) - 0.9, max(ys) + 0.9)
+        counts = {u: self.selectors[u].class_counts() if u in self.selectors else {} for u in self.nodes}
+        boxes = {}
+        for n, (x, y) in pos.items():
+            fc = "#9ecae1" if n in (START, STOP) else "#fdd49e"
+            boxes[n] = ax.text(x, y, n, fontsize=8, ha="center", va="center", zorder=4,
+                               bbox=dict(boxstyle="round,pad=0.4", fc=fc, ec="#444444"))
+        for u, v in self.edge_list():
+            (x0, y0), (x1, y1) = pos[u], pos[v]
+            back = layer[v] <= layer[u]
+            skip = not back and layer[v] - layer[u] > 1 and abs(y1 - y0) < 1e-9  # would run through a box
+            rad = 0.35 if back else (0.25 if skip else 0.0)
+            # the arrow is clipped at the two node boxes, so it always shows between them
+            ax.annotate("", xy=(x1, y1), xytext=(x0, y0), zorder=2, arrowprops=dict(
+                arrowstyle="-|>", connectionstyle=f"arc3,rad={rad}", patchA=boxes[u].get_bbox_patch(),
+                patchB=boxes[v].get_bbox_patch(), shrinkA=2, shrinkB=2, lw=1.0,
+                color="#b35806" if back else "#555555"))
+            label = edge_values.get((u, v)) if edge_values else None
+            label = str(counts[u].get(v, 0)) if label is None else label
+            # the midpoint of the quadratic arc (arc3 bends in display space): the chord's midpoint
+            # moved by rad / 2 of the chord across it
+            (p0x, p0y), (p1x, p1y) = ax.transData.transform([(x0, y0), (x1, y1)])
+            mid = ((p0x + p1x) / 2 + 0.5 * rad * (p1y - p0y), (p0y + p1y) / 2 - 0.5 * rad * (p1x - p0x))
+            mx, my = ax.transData.inverted().transform(mid)
+            ax.text(mx, my, label, fontsize=7, ha="center", va="center", zorder=3,
+                    bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none"))
         ax.set_title("task network (edge label: samples of the source node's selector)", fontsize=8)
         ax.set_axis_off()
         if isinstance(path_or_ax, (str, os.PathLike)):

@@ -1,18 +1,16 @@
 """Figures for the dashboards: decision regions of a selector (the paper's Fig. 7) and input curves.
 
-Matplotlib with the Agg backend only: these run headless inside training loops.
+Headless runs get matplotlib's Agg backend by its own fallback (no display); the backend is not
+forced here, so a notebook that imports this module keeps its inline figures.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import torch
 
 
 def plot_decision_regions(

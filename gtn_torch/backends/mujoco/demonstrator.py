@@ -182,6 +182,7 @@ def generate_demonstrations(
     only: Iterable[tuple[str, str]] | None = None,
     stats: DemoRunStats | None = None,
     start_variation: StartVariation | None = StartVariation(),
+    progress: bool = True,
 ) -> list[Demonstration]:
     """Record ``demos_per_branch`` successful demonstrations of every (skill, branch) of ``app``.
 
@@ -194,6 +195,8 @@ def generate_demonstrations(
         stats: filled with counts if given.
         start_variation: how the hand is displaced before each recorded execution (None: not at all,
             every demo starts where the previous skill ended).
+        progress: show a progress bar (recorded demos of the total, elapsed and remaining time): the
+            recording is a one-off of minutes before the first run of a cell, then it is cached.
 
     Returns:
         the demonstrations, grouped by skill and branch in ``app.skill_branches()`` order.
@@ -209,6 +212,30 @@ def generate_demonstrations(
     got: dict[tuple[str, str], list[Demonstration]] = {pair: [] for pair in wanted}
     be = backend if backend is not None else app.make_backend()
     stats = stats if stats is not None else DemoRunStats()
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    bar = Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        TextColumn("left"), TimeRemainingColumn(), disable=not progress, transient=False,
+    )
+    task = bar.add_task(f"recording {app.name} demonstrations (once; cached after)", total=sum(need.values()))
+    with bar:
+        _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_variation, need, got, goal_frames,
+                lambda: bar.advance(task))
+    stats.wall_s = time.perf_counter() - t0
+    return [d for pair in wanted for d in got[pair]]
+
+
+def _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_variation, need, got, goal_frames,
+            on_demo) -> None:
+    """The recording loop of :func:`generate_demonstrations`; ``on_demo()`` after each kept demo."""
     for i in range(max_instances):
         if all(v <= 0 for v in need.values()):
             break
@@ -262,9 +289,8 @@ def generate_demonstrations(
                 )
                 need[decision] -= 1
                 goal_frames[decision].append(_goal_positions(app, decision[0], inst.goal))
+                on_demo()
             state = after
-    stats.wall_s = time.perf_counter() - t0
-    return [d for pair in wanted for d in got[pair]]
 
 
 def _goal_positions(app: Application, skill: str, goal: State) -> np.ndarray:
