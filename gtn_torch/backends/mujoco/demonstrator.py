@@ -225,7 +225,7 @@ def generate_demonstrations(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
         TextColumn("left"), TimeRemainingColumn(), disable=not progress, transient=False,
     )
-    task = bar.add_task(f"recording {app.name} demonstrations (once; cached after)", total=sum(need.values()))
+    task = bar.add_task(f"recording {app.name} demos", total=sum(need.values()))
     with bar:
         _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_variation, need, got, goal_frames,
                 lambda: bar.advance(task))
