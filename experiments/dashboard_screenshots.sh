@@ -28,9 +28,9 @@ shot() {  # name, url fragment
   rm -rf "$profile"
 }
 shot tensorboard_timeseries "?darkMode=false#timeseries"
-shot tensorboard_confidence "?darkMode=false#scalars&tagFilter=%5Econfidence"
-shot tensorboard_queries "?darkMode=false#scalars&tagFilter=%5Equeries"
-shot tensorboard_custom_scalars "?darkMode=false#custom_scalars"
+shot tensorboard_confidence "?darkMode=false#scalars&_smoothingWeight=0&_ignoreYOutliers=false&tagFilter=%5Econfidence"
+shot tensorboard_queries "?darkMode=false#scalars&_smoothingWeight=0&_ignoreYOutliers=false&tagFilter=%5Equeries"
+shot tensorboard_custom_scalars "?darkMode=false#custom_scalars&_smoothingWeight=0&_ignoreYOutliers=false"
 shot tensorboard_hparams "?darkMode=false#hparams"
 shot tensorboard_network "?darkMode=false#images"
 echo "screenshots in $OUT"
