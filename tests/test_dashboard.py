@@ -147,6 +147,25 @@ def test_network_layers_are_longest_paths_and_nodes_do_not_overlap(tmp_path):
     assert len(boxes) == len(gtn.nodes)
     for a, b in itertools.combinations(boxes, 2):
         assert not a.overlaps(b)
-    edge_labels = [t.get_text() for t in ax.texts if t.get_text() not in gtn.nodes]
+    edge_labels = [t.get_text() for t in ax.texts if t.get_text() and t.get_text() not in gtn.nodes]
     assert sorted(edge_labels) == sorted(str(gtn.selectors[u].y.count(v)) for u, v in gtn.edge_list())
     plt.close(fig)
+
+
+def test_hparams_reach_the_event_file_through_the_lightning_logger(tmp_path):
+    from lightning.fabric.loggers import TensorBoardLogger
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    flat = {"coordinator.rho_edge": 0.8, "coordinator.rho_branch": 0.8, "loop.n_train": 8,
+            "skills.demos_per_branch": 2, "coordinator.novelty_threshold": 3.0, "method": "gtn"}
+    logger = TensorBoardLogger(root_dir=str(tmp_path), name="online", version=0, default_hp_metric=False)
+    logger.log_hyperparams(dashboard.hparams_from_config(flat),
+                           metrics=dashboard.final_metrics({"test_task_success": 1.0, "human_inputs": 22}))
+    logger.finalize("success")
+    acc = EventAccumulator(logger.log_dir, size_guidance={"tensors": 0})
+    acc.Reload()
+    content = acc.PluginTagToContent("hparams")["_hparams_/session_start_info"]
+    info = plugin_data_pb2.HParamsPluginData.FromString(content).session_start_info
+    assert set(info.hparams) == {"rho_edge", "rho_branch", "n_train", "demos_per_branch", "novelty_threshold", "method"}
+    assert info.hparams["rho_edge"].number_value == pytest.approx(0.8)
+    assert set(read(logger.log_dir)) == {"final/test_task_success", "final/human_inputs"}

@@ -169,6 +169,9 @@ def test_terminal_says_phase_node_and_why_it_asks():
               candidates={"pick": 0.97}, bound=0.8, choice="pick", confidence=0.97)
     op.notify("decision", phase="test", episode=0, step=0, kind="branch", skill="pick", reason="confident",
               candidates={"left": 0.91, "right": 0.09}, bound=0.8, choice="left", confidence=0.91)
+    op.notify("decision", phase="test", episode=0, step=1, kind="skill", node="pick", reason="low_confidence",
+              candidates={"drop": 0.55, "attach": 0.45}, bound=0.8, choice="drop", confidence=0.55)
+    assert "robot: at pick -> skill drop (p=0.55, would have asked: low confidence)" in out.getvalue()
     op.notify("outcome", phase="test", episode=0, step=0, skill="pick", branch="left", aborted=False,
               effect_reached=False)
     op.notify("episode_end", phase="test", episode=0, success=True, reason="solved", n_steps=3)

@@ -295,11 +295,14 @@ class TerminalOperator(Operator):
     def _decision_line(self, info: Mapping[str, Any]) -> str:
         conf = info.get("confidence")
         conf_s = f"p={float(conf):.2f}" if conf is not None else ""
+        reason = info.get("reason")
+        # the test phase decides alone even where it would have asked: say so
+        how = "confident" if reason in (None, "confident") else f"would have asked: {str(reason).replace('_', ' ')}"
         if info.get("kind") == "branch":
-            if info.get("reason") == "single_branch":
+            if reason == "single_branch":
                 return f"    robot: {info.get('skill')} has one branch: {info.get('choice')}"
-            return f"    robot: branch of {info.get('skill')} -> {info.get('choice')} ({conf_s}, confident)"
-        return f"    robot: at {info.get('node')} -> skill {info.get('choice')} ({conf_s}, confident)"
+            return f"    robot: branch of {info.get('skill')} -> {info.get('choice')} ({conf_s}, {how})"
+        return f"    robot: at {info.get('node')} -> skill {info.get('choice')} ({conf_s}, {how})"
 
     # ------------------------------------------------------------ text
     def _print(self, text: str = "") -> None:
