@@ -27,6 +27,7 @@ from rich.table import Table
 
 from gtn_torch.backends.mujoco.apps import make_application
 from gtn_torch.coordination.coordinator import CoordinatorConfig
+from gtn_torch.coordination.operators import OperatorAborted
 from gtn_torch.loops.figures import branch_selector_regions, plot_inputs_per_block
 from gtn_torch.loops.online import LoopConfig, OnlineLearningLoop
 from gtn_torch.pipeline import SkillExecutor, prepare_demonstrations, start_states_by_skill
@@ -145,8 +146,10 @@ def run_hparams(cfg: DictConfig) -> dict:
         "l2": float(edge.get("l2", float("nan"))),
         "rho_edge": float(cfg.coordinator.rho_edge),
         "rho_branch": float(cfg.coordinator.rho_branch),
-        "novelty_threshold": -1.0 if cfg.coordinator.novelty_threshold is None else float(
-            cfg.coordinator.novelty_threshold),
+        "novelty_threshold": cfg.coordinator.novelty_threshold,
+        "confirm_below": cfg.coordinator.confirm_below,
+        "min_samples": int(cfg.coordinator.min_samples),
+        "max_steps": int(cfg.coordinator.max_steps),
         "n_train": int(cfg.loop.n_train),
         "n_test": int(cfg.loop.n_test),
         "test_mode": cfg.loop.test_mode,
@@ -206,7 +209,12 @@ def print_summary(summary: dict) -> None:
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="run")
 def main(cfg: DictConfig) -> float:
-    summary = run(cfg)
+    try:
+        summary = run(cfg)
+    except OperatorAborted as stop:
+        print(f"stopped by the operator ({stop}); everything answered is in {Path(cfg.out_dir) / 'journal'}.")
+        print(f"resume with: python experiments/run.py hydra.run.dir={cfg.out_dir}")
+        return math.nan
     print_summary(summary)
     bulky = ("blocks", "query_reasons", "test_decisions")
     print(json.dumps(json_safe({k: v for k, v in summary.items() if k not in bulky})))

@@ -238,7 +238,7 @@ def terminal_operator(application: Application, **kwargs: Any) -> Operator:
     """A person at this terminal answers (same call signature as the simulated operators)."""
     from gtn_torch.coordination.operators import TerminalOperator
 
-    return TerminalOperator(application.skills, **kwargs)
+    return TerminalOperator.for_application(application, **kwargs)
 
 
 def replay_operator(application: Application, path: str, fallback: str | None = "simulated") -> Operator:

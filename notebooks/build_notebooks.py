@@ -1,10 +1,21 @@
-"""Writes the notebooks of this folder (edit here, then run: python notebooks/build_notebooks.py)."""
+"""Writes notebooks 01-03 of this folder; ``--execute`` also runs them with small settings and stores
+their outputs (what a visitor of the repository sees).
 
+    PYTHONPATH=$PWD python notebooks/build_notebooks.py --execute
+
+Edit the cells here, not in the .ipynb files. Notebook 02 needs the bin-sorting demonstrations
+(recorded on first use into ``$GTN_CACHE``, default ``data_cache/``).
+"""
+
+import argparse
+import os
+import sys
 from pathlib import Path
 
 import nbformat as nbf
 
 out = Path(__file__).resolve().parent
+ROOT = out.parent
 
 
 def nb(cells):
@@ -47,7 +58,7 @@ teach = nb(
         ),
         (
             "code",
-            "import os, torch\nimport matplotlib.pyplot as plt\nfrom gtn_torch.backends.mujoco.apps import make_application\nfrom gtn_torch.coordination import CoordinatorConfig, SimulatedOperator\nfrom gtn_torch.features.factories import edge_feature, relative_frame_chain\nfrom gtn_torch.pipeline import SkillExecutor, build_coordinator, logistic_selector_factory, prepare_demonstrations, start_states_by_skill\nfrom gtn_torch.loops.figures import branch_selector_regions\ntorch.set_num_threads(1)\nSMALL = os.environ.get('GTN_NOTEBOOK_SMALL') == '1'\nCACHE = os.environ.get('GTN_CACHE', 'data_cache')\napp = make_application('bin_sorting')\ndemos, path = prepare_demonstrations(app, CACHE, demos_per_branch=1 if SMALL else 2)\nprint(len(demos), 'demonstrations from', path)",
+            "import os, torch\nimport matplotlib.pyplot as plt\nfrom gtn_torch.backends.mujoco.apps import make_application\nfrom gtn_torch.coordination import CoordinatorConfig, SimulatedOperator\nfrom gtn_torch.features.factories import edge_feature, relative_frame_chain\nfrom gtn_torch.pipeline import SkillExecutor, build_coordinator, logistic_selector_factory, prepare_demonstrations, start_states_by_skill\nfrom gtn_torch.loops.figures import branch_selector_regions\n%matplotlib inline\ntorch.set_num_threads(1)\nSMALL = os.environ.get('GTN_NOTEBOOK_SMALL') == '1'\nCACHE = os.environ.get('GTN_CACHE', 'data_cache')\napp = make_application('bin_sorting')\ndemos, path = prepare_demonstrations(app, CACHE, demos_per_branch=1 if SMALL else 2)\nprint(len(demos), 'demonstrations from', path)",
         ),
         (
             "code",
@@ -69,19 +80,47 @@ sweep = nb(
     [
         (
             "md",
-            "# Analyse a sweep\n\nReads the `summary.json` of every job of a sweep (`python experiments/run.py experiment=table1`), prints Table I with 95% intervals over seeds and draws Fig. 8 beside the paper's numbers.",
+            "# Analyse a sweep\n\nTable I with 95% intervals over seeds and Fig. 8 beside the paper's numbers. By default this reads the results committed in `docs/results/` (`table1.json`: report seeds, autonomous test phase, 2-core CPU); with `GTN_SWEEP_DIR` set to a sweep's output (`python experiments/run.py experiment=table1`) it builds them from that sweep's `summary.json` files.",
         ),
         (
             "code",
-            "import os, json\nfrom pathlib import Path\nfrom IPython.display import Image, Markdown, display\nfrom gtn_torch.reporting import report, load_summaries\nSWEEP = Path(os.environ.get('GTN_SWEEP_DIR', 'multirun/table1'))\nresult = report(SWEEP)\ndisplay(Markdown((SWEEP / 'table1.md').read_text()))",
+            "import json, os\nfrom pathlib import Path\nimport matplotlib.pyplot as plt\nfrom IPython.display import Image, Markdown, display\nimport gtn_torch\nfrom gtn_torch.reporting import markdown_from_results, report\nROOT = Path(gtn_torch.__file__).resolve().parents[1]\nSWEEP = os.environ.get('GTN_SWEEP_DIR')\nif SWEEP:\n    results = report(Path(SWEEP))\n    fig8 = Path(SWEEP) / 'fig8.png'\nelse:\n    RESULTS = ROOT / 'docs' / 'results'\n    results = json.loads((RESULTS / 'table1.json').read_text())\n    fig8 = RESULTS / 'fig8.png'\ndisplay(Markdown(markdown_from_results(results)))",
         ),
-        ("code", "display(Image(filename=str(SWEEP / 'fig8.png')))"),
+        ("code", "display(Image(filename=str(fig8)))"),
         (
             "code",
-            "from collections import defaultdict\nper_method = defaultdict(list)\nfor s in load_summaries(SWEEP):\n    per_method[(s['task'], s['method'])].append((s['seed'], s['human_inputs'], s['human_inputs_last5'], s['test_task_success']))\nfor key, rows in sorted(per_method.items()):\n    print(key, 'seed, inputs, inputs 16-20, test success:', sorted(rows))",
+            "entries = results['entries']\nfor e in entries:\n    m = e['metrics']\n    print((e['task'], e['method']), 'seeds', e['seeds'][0], '...', e['seeds'][-1], 'autonomous success', round(m['test_autonomous_success']['mean'], 2), 'inputs', m['human_inputs']['mean'])\nfig, axes = plt.subplots(1, 2, figsize=(10, 3.5))\nfor ax, task in zip(axes, sorted({e['task'] for e in entries})):\n    sub = [e for e in entries if e['task'] == task]\n    metric = [e['metrics']['test_autonomous_success'] for e in sub]\n    ax.bar([e['method'].upper() for e in sub], [m['mean'] for m in metric], yerr=[m['ci95'] or 0 for m in metric], capsize=3)\n    ax.set_title(f'{task}: autonomous task success (95% CI)', fontsize=9); ax.set_ylim(0, 1)\nplt.tight_layout(); plt.show()",
         ),
     ]
 )
-for name, n in (("01_learn_a_skill", learn), ("02_teach_a_network", teach), ("03_analyse_a_sweep", sweep)):
-    nbf.write(n, out / f"{name}.ipynb")
-print("ok")
+
+
+NOTEBOOKS = (("01_learn_a_skill", learn), ("02_teach_a_network", teach), ("03_analyse_a_sweep", sweep))
+
+
+def execute(path: Path) -> None:
+    """Run a notebook top to bottom in a fresh kernel with small settings and store its outputs."""
+    from nbclient import NotebookClient
+
+    os.environ["GTN_NOTEBOOK_SMALL"] = "1"
+    os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    os.environ.pop("MPLBACKEND", None)  # the kernel's inline backend stores the figures
+    os.environ.pop("GTN_SWEEP_DIR", None)
+    notebook = nbf.read(path, as_version=4)
+    NotebookClient(notebook, timeout=1200, kernel_name="python3", resources={"metadata": {"path": str(out)}}).execute()
+    nbf.write(notebook, path)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--execute", action="store_true", help="run the notebooks and store their outputs")
+    parser.add_argument("names", nargs="*", help="only these notebooks (e.g. 02_teach_a_network)")
+    args = parser.parse_args()
+    for name, n in NOTEBOOKS:
+        if args.names and name not in args.names:
+            continue
+        nbf.write(n, out / f"{name}.ipynb")
+        if args.execute:
+            print("executing", name, file=sys.stderr)
+            execute(out / f"{name}.ipynb")
+    print("ok")

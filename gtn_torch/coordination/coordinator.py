@@ -102,6 +102,7 @@ class Decision:
     correct: bool | None = None  # the final choice vs the ground truth (None: unknown)
     own_correct: bool | None = None  # the selector's own best choice vs the ground truth
     confirmations: int = 0  # extra questions asked to confirm a contradicting answer
+    overrode: bool = False  # the operator's answer overrode a suggestion above the bound
     decision_s: float = 0.0
     refit_s: float = 0.0
 
@@ -159,6 +160,7 @@ class EpisodeResult:
     would_ask_network: int = 0  # autonomous mode: decisions below the bound (or novel) that went ahead
     would_ask_branch: int = 0
     confirmations: int = 0  # repeated questions about a contradicting answer (each is a human input)
+    suggestion_overrides: int = 0  # queries whose answer overrode a suggestion above the bound (corrections)
     wrong_would_ask: int = 0  # autonomous mode: would-ask decisions whose choice differs from the truth
     plan: list[tuple[str, str | None]] = dataclasses.field(default_factory=list)
     # method-specific numbers (e.g. TMP search time and rollouts, MAN rules fired); plain JSON values
@@ -405,6 +407,8 @@ class Coordinator:
                 decision.confirmations = len(answers) - 1
                 answer = max(set(answers), key=lambda a: (answers.count(a), -answers[::-1].index(a)))
             decision.choice = answer
+            # an answer against a suggestion above the bound (asked only for novelty or few samples)
+            decision.overrode = choice is not None and answer != choice and decision.confidence > rho
             decision.refit_s += self._teach(kind, ctx, decision.choice, x, probs)
         if truth is not None and decision.choice is not None:
             decision.correct = decision.choice == truth
@@ -444,6 +448,7 @@ class Coordinator:
         plural = "skills" if prefix == "network" else "branches"
         kind = "skill" if prefix == "network" else "branch"
         res.confirmations += decision.confirmations
+        res.suggestion_overrides += decision.overrode
         if decision.queried:
             setattr(res, f"{prefix}_queries", getattr(res, f"{prefix}_queries") + 1)
             if wrong:

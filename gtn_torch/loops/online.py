@@ -33,7 +33,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from gtn_torch.backends.base import Backend, TaskInstance
 from gtn_torch.coordination.coordinator import Coordinator, EpisodeResult, StepRecord
 from gtn_torch.errors import GtnInputError
-from gtn_torch.loops.dashboard import log_episode, summary_table, write_layout
+from gtn_torch.loops.dashboard import final_metrics, hparams_from_config, log_episode, summary_table, write_layout
 
 TEST_MODES = ("autonomous", "assisted")
 HUMAN_KINDS_NETWORK = ("skill", "correct_skill", "confirm_skill")
@@ -166,10 +166,17 @@ class OnlineLearningLoop:
     def _draw_network(self, step: int) -> None:
         if getattr(self.coordinator, "gtn", None) is None:  # a non-learning baseline has no network
             return
-        fig, ax = plt.subplots(figsize=(6, 4.5), dpi=100)
-        self.coordinator.gtn.draw(ax)
+        fig = self.coordinator.gtn.draw()  # sized to the network
         self.writer.add_figure("network/figure", fig, global_step=step, close=True)
         self.writer.add_text("network/dot", "```\n" + self.coordinator.gtn.to_dot() + "\n```", global_step=step)
+
+    @property
+    def bounds(self) -> tuple[float, float] | None:
+        """``(rho_edge, rho_branch)`` of a coordinator (None for a baseline without bounds)."""
+        config = getattr(self.coordinator, "config", None)
+        if config is None or not hasattr(config, "rho_edge"):
+            return None
+        return float(config.rho_edge), float(config.rho_branch)
 
     def _set_mode(self, test: bool) -> None:
         config = getattr(self.coordinator, "config", None)
@@ -231,7 +238,7 @@ class OnlineLearningLoop:
     # ------------------------------------------------------------------------------------- run
     def run(self) -> LoopResult:
         cfg = self.config
-        write_layout(self.writer)
+        write_layout(self.writer, *(self.bounds or (None, None)))
         train, test, solution_s = self._load_records()
         t0 = time.perf_counter()
         columns = (
@@ -249,7 +256,7 @@ class OnlineLearningLoop:
                 result, _ = self._run_one(self.sample_instance(cfg.train_seed + index), index)
                 train.append(result)
                 self._append_record("train", result, math.nan)
-                log_episode(self.writer, result, "train", index)
+                log_episode(self.writer, result, "train", index, bounds=self.bounds)
                 if cfg.figure_every and (index + 1) % cfg.figure_every == 0:
                     self._draw_network(index)
                 progress.update(
@@ -267,7 +274,7 @@ class OnlineLearningLoop:
                 test.append(result)
                 solution_s.append(seconds)
                 self._append_record("test", result, seconds)
-                log_episode(self.writer, result, "test", index)
+                log_episode(self.writer, result, "test", index, bounds=self.bounds)
                 progress.update(bar, advance=1, info=f"ok={result.success}")
             self._set_mode(test=False)
         summary = self.summarise(train, test, solution_s, time.perf_counter() - t0)
@@ -279,9 +286,8 @@ class OnlineLearningLoop:
         if self.extra_figures is not None:
             for tag, fig in self.extra_figures(self.coordinator).items():
                 self.writer.add_figure(tag, fig, global_step=cfg.n_train, close=True)
-        final = {k: v for k, v in summary.items() if isinstance(v, int | float) and not isinstance(v, bool)}
         for logger in self.loggers:
-            logger.log_hyperparams(self.hparams, metrics={f"final/{k}": v for k, v in final.items()})
+            logger.log_hyperparams(hparams_from_config(self.hparams), metrics=final_metrics(summary))
             logger.finalize("success")
         return LoopResult(train=train, test=test, summary=summary, logdir=self.logdir)
 
@@ -343,7 +349,8 @@ class OnlineLearningLoop:
             # the last block of the learning phase (the paper's executions 16-20 for n_train = 20)
             "human_inputs_last5": (last["inputs_network"] + last["inputs_branch"]) if last else 0,
             "last_block": last["executions"] if last else None,
-            "corrections": sum(r.skill_corrections + r.branch_corrections for r in train),
+            # corrections of confident decisions, and answers that overrode a suggestion above the bound
+            "corrections": sum(r.skill_corrections + r.branch_corrections + r.suggestion_overrides for r in train),
             "train_task_success": sum(r.success for r in train) / len(train) if train else math.nan,
             "train_confident_wrong": sum(r.confident_wrong_skills + r.confident_wrong_branches for r in train),
             "test_autonomous_success": success if autonomous else math.nan,
