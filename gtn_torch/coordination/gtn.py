@@ -250,11 +250,27 @@ class GeometricTaskNetwork:
         try:
             feat = feature if feature is not None else extractor_from_config(state["feature"])
             gtn = cls(feat, state["selector_type"], state["selector_params"])
-            gtn.nodes = list(state["nodes"])
-            gtn.edges = {k: list(v) for k, v in state["edges"].items()}
-            gtn.selectors = {k: selector_from_state(s) for k, s in state["selectors"].items()}
+            nodes, edges, selectors = state["nodes"], state["edges"], state["selectors"]
         except KeyError as err:
             raise ModelFormatError(f"GTN state is missing field {err.args[0]!r}") from None
+        except (TypeError, GtnInputError) as err:
+            if isinstance(err, ModelFormatError):
+                raise
+            raise ModelFormatError(f"GTN state: {err}") from None
+        _check_graph(nodes, edges, selectors)
+        try:
+            gtn.nodes = list(nodes)
+            gtn.edges = {k: list(v) for k, v in edges.items()}
+            gtn.selectors = {k: selector_from_state(s) for k, s in selectors.items()}
+        except KeyError as err:
+            raise ModelFormatError(f"GTN state is missing field {err.args[0]!r}") from None
+        for node, sel in gtn.selectors.items():
+            extra = sorted(set(sel.classes) - set(gtn.edges.get(node, [])))
+            if extra:
+                raise ModelFormatError(
+                    f"GTN state: selectors[{node!r}] has classes {extra} that are not edges of {node!r} "
+                    f"{gtn.edges.get(node, [])}"
+                )
         return gtn
 
     def save(self, path: str | os.PathLike) -> None:
@@ -267,7 +283,43 @@ class GeometricTaskNetwork:
             state = json.loads(Path(path).read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as err:
             raise ModelFormatError(f"{path}: cannot read a GTN file: {err}") from None
-        return cls.from_state_dict(state, feature)
+        if not isinstance(state, Mapping):
+            raise ModelFormatError(f"{path}: expected a JSON object, got {type(state).__name__}")
+        try:
+            return cls.from_state_dict(state, feature)
+        except ModelFormatError as err:
+            raise ModelFormatError(f"{path}: {err}") from None
+
+
+def _check_graph(nodes: Any, edges: Any, selectors: Any) -> None:
+    """Nodes are unique non-empty names with start and stop; edges join existing nodes (none out of
+    stop, none into start); selectors belong to existing nodes."""
+    if not isinstance(nodes, list) or not all(isinstance(n, str) and n for n in nodes):
+        raise ModelFormatError(f"GTN state: field 'nodes' must be a list of non-empty names, got {nodes!r:.80}")
+    if len(set(nodes)) != len(nodes):
+        raise ModelFormatError(f"GTN state: field 'nodes' repeats a name: {nodes}")
+    for n in (START, STOP):
+        if n not in nodes:
+            raise ModelFormatError(f"GTN state: field 'nodes' lacks {n!r}: {nodes}")
+    if not isinstance(edges, Mapping):
+        raise ModelFormatError(f"GTN state: field 'edges' must be an object, got {type(edges).__name__}")
+    for src, dsts in edges.items():
+        if src not in nodes:
+            raise ModelFormatError(f"GTN state: edges[{src!r}]: {src!r} is not a node {nodes}")
+        if src == STOP:
+            raise ModelFormatError("GTN state: edges['stop']: 'stop' has no outgoing edges")
+        if not isinstance(dsts, list) or len(set(map(str, dsts))) != len(dsts):
+            raise ModelFormatError(f"GTN state: edges[{src!r}] must be a list without repeats, got {dsts!r:.80}")
+        for dst in dsts:
+            if dst not in nodes:
+                raise ModelFormatError(f"GTN state: edge {src!r} -> {dst!r} ends at a node that does not exist")
+            if dst == START:
+                raise ModelFormatError(f"GTN state: edge {src!r} -> 'start': no edge may enter 'start'")
+    if not isinstance(selectors, Mapping):
+        raise ModelFormatError(f"GTN state: field 'selectors' must be an object, got {type(selectors).__name__}")
+    for node in selectors:
+        if node not in nodes:
+            raise ModelFormatError(f"GTN state: selectors[{node!r}]: {node!r} is not a node {nodes}")
 
 
 def default_gtn(feature: FeatureExtractor, **selector_params: Any) -> GeometricTaskNetwork:
