@@ -19,23 +19,34 @@ from pathlib import Path
 
 import hydra
 import torch
+from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from rich.console import Console
 from rich.table import Table
 
 from gtn_torch.backends.mujoco.apps import make_application
+from gtn_torch.config_checks import validate_run_config
 from gtn_torch.coordination.coordinator import CoordinatorConfig
 from gtn_torch.loops.figures import branch_selector_regions, plot_inputs_per_block
 from gtn_torch.loops.online import LoopConfig, OnlineLearningLoop
 from gtn_torch.pipeline import SkillExecutor, prepare_demonstrations, start_states_by_skill
+from gtn_torch.run_dir import open_run_dir
 from gtn_torch.skills.library import SkillLibrary
 
 log = logging.getLogger("gtn_torch.run")
 
 
-def run(cfg: DictConfig) -> dict:
-    """Run one (task, method, seed) and return its summary (also used by tests and sweeps)."""
+def run(cfg: DictConfig, overrides: list[str] | None = None) -> dict:
+    """Run one (task, method, seed) and return its summary (also used by tests and sweeps).
+
+    ``overrides``: the command line's (resuming compares only these with the run directory's saved
+    configuration; None compares everything). A finished run directory is not run again."""
+    validate_run_config(cfg)
+    run_dir = open_run_dir(cfg, overrides)  # held to the end: one writer per run directory
+    if run_dir.finished_summary is not None:
+        return run_dir.finished_summary
+    cfg = run_dir.cfg
     torch.set_num_threads(int(cfg.threads))
     out_dir = Path(cfg.out_dir)
     app = make_application(cfg.task.name, OmegaConf.to_container(cfg.task.params, resolve=True))
@@ -158,7 +169,7 @@ def print_summary(summary: dict) -> None:
 
 @hydra.main(version_base="1.3", config_path="../configs", config_name="run")
 def main(cfg: DictConfig) -> float:
-    summary = run(cfg)
+    summary = run(cfg, list(HydraConfig.get().overrides.task))
     print_summary(summary)
     print(json.dumps(json_safe({k: v for k, v in summary.items() if k not in ("blocks", "query_reasons")})))
     return float(summary["test_task_success"])

@@ -121,18 +121,34 @@ def test_custom_training_script_uses_modules_without_hydra(demo_cache, capsys):
     assert "digraph" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_main_job_resumes_from_its_journal(tmp_path, demo_cache):
-    """A second run in the same directory continues from the checkpoint + journal of the first."""
+    """A run killed after its second execution resumes from its journal with its own saved settings and
+    ends exactly as an uninterrupted run; a contradicting override is refused; a finished run is left alone."""
     from gtn_torch.coordination.journal import read_journal
+    from gtn_torch.errors import GtnInputError
 
-    common = ["task=bin_sorting", "skills.executor=expert", "skills.demos_per_branch=1", "loop.n_test=0",
-              "loop.figure_every=0"]
-    first = main_job.run(make_cfg(tmp_path, demo_cache, [*common, "loop.n_train=2"]))
-    lines_first = read_journal(tmp_path / "journal" / "journal.jsonl")
-    second = main_job.run(make_cfg(tmp_path, demo_cache, [*common, "loop.n_train=4"]))
-    lines_second = read_journal(tmp_path / "journal" / "journal.jsonl")
-    assert lines_second[: len(lines_first)] == lines_first  # nothing taught is lost or rewritten
-    episodes = {r["episode"] for r in lines_second if r.get("kind") == "episode_end"}
-    assert episodes == {0, 1, 2, 3}  # the second run did executions 3 and 4 only
-    assert first["human_inputs"] > 0  # the first run was taught something that had to survive
-    assert second["train_task_success"] == 1.0
+    common = ["task=bin_sorting", "skills.executor=expert", "skills.demos_per_branch=1", "loop.n_test=1",
+              "loop.figure_every=0", "loop.n_train=4", "coordinator.checkpoint_every=100"]
+    journal = tmp_path / "journal" / "journal.jsonl"
+    full = main_job.run(make_cfg(tmp_path, demo_cache, common))
+    lines_full = read_journal(journal)
+    # the state a kill right after the second execution leaves: the checkpoint written at start (it
+    # covers no line: checkpoint_every is large), the journal up to the second episode_end, no summary
+    ends = [i for i, r in enumerate(lines_full) if r["kind"] == "episode_end"]
+    text = journal.read_text().split("\n")
+    journal.write_text("\n".join(text[: ends[1] + 1]) + "\n")
+    (tmp_path / "summary.json").unlink()
+    with pytest.raises(GtnInputError, match="loop.n_train is 4.*loop.n_train = 6"):
+        main_job.run(make_cfg(tmp_path, demo_cache, [*common[:-2], "loop.n_train=6"]), ["loop.n_train=6"])
+    resumed = main_job.run(make_cfg(tmp_path, demo_cache, []), [])  # the README's resume: no overrides
+    lines_resumed = read_journal(journal)
+    strip = lambda lines: [{k: v for k, v in r.items() if k != "time"} for r in lines]  # noqa: E731
+    assert strip(lines_resumed) == strip(lines_full)  # nothing taught is lost, rewritten or repeated
+    assert {r["episode"] for r in lines_resumed if r["kind"] == "episode_end"} >= {0, 1, 2, 3}
+    assert full["human_inputs"] > 0 and resumed["train_task_success"] == 1.0
+    # a finished run: nothing is run and summary.json is not rewritten
+    before = (tmp_path / "summary.json").read_bytes()
+    again = main_job.run(make_cfg(tmp_path, demo_cache, []), [])
+    assert (tmp_path / "summary.json").read_bytes() == before
+    assert again["human_inputs"] == json.loads(before)["human_inputs"]
