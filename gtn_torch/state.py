@@ -18,8 +18,16 @@ from gtn_torch.errors import GtnInputError
 Fact = bool | int | float | str
 
 
+GRIPPER_TOL = 1e-6  # float noise of a clamped actuator reading; anything further out is an error
+
+
 def _as_pose(value, name: str) -> torch.Tensor:
-    pose = torch.as_tensor(value, dtype=torch.float64).detach().clone()
+    try:
+        pose = torch.as_tensor(value, dtype=torch.float64).detach().clone()
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise GtnInputError(
+            f"{name}: expected a pose of 7 numbers [x, y, z, qw, qx, qy, qz], got {value!r:.80} ({err})"
+        ) from None
     if pose.shape != (7,):
         raise GtnInputError(f"{name}: expected a pose of shape (7,) [x, y, z, qw, qx, qy, qz], got {tuple(pose.shape)}")
     if not torch.isfinite(pose).all():
@@ -37,7 +45,8 @@ class State:
 
     Attributes:
         ee_pose: (7,) end-effector pose in the world frame.
-        gripper: scalar in [0, 1]; 0 open / suction off, 1 closed / suction on.
+        gripper: scalar in [0, 1]; 0 open / suction off, 1 closed / suction on (a value further than
+            ``GRIPPER_TOL`` outside is refused; float noise within it is clipped).
         objects: object name -> (7,) pose in the world frame.
         facts: discrete facts reported by perception, e.g. ``{"inspection_ok": True}``.
     """
@@ -49,10 +58,24 @@ class State:
 
     def __post_init__(self) -> None:
         self.ee_pose = _as_pose(self.ee_pose, "State.ee_pose")
-        self.gripper = float(self.gripper)
-        if not math.isfinite(self.gripper):
-            raise GtnInputError(f"State.gripper must be finite, got {self.gripper}")
+        try:
+            if isinstance(self.gripper, str | bytes):
+                raise TypeError
+            g = float(self.gripper)
+        except (TypeError, ValueError, RuntimeError):
+            raise GtnInputError(f"State.gripper: expected a number in [0, 1], got {self.gripper!r:.80}") from None
+        if not math.isfinite(g):
+            raise GtnInputError(f"State.gripper must be finite, got {g}")
+        if not -GRIPPER_TOL <= g <= 1.0 + GRIPPER_TOL:
+            raise GtnInputError(f"State.gripper: expected a value in [0, 1] (0 open, 1 closed), got {g}")
+        self.gripper = min(max(g, 0.0), 1.0)
+        if not isinstance(self.objects, Mapping):
+            raise GtnInputError(
+                f"State.objects: expected a mapping name -> (7,) pose, got {type(self.objects).__name__}"
+            )
         self.objects = {str(k): _as_pose(v, f"State.objects[{k!r}]") for k, v in self.objects.items()}
+        if not isinstance(self.facts, Mapping):
+            raise GtnInputError(f"State.facts: expected a mapping name -> value, got {type(self.facts).__name__}")
         self.facts = dict(self.facts)
 
     def object_pose(self, name: str) -> torch.Tensor:
@@ -76,12 +99,14 @@ class State:
 
     @classmethod
     def from_dict(cls, data: Mapping) -> State:
+        if not isinstance(data, Mapping):
+            raise GtnInputError(f"state dict: expected a mapping with 'ee_pose', got {type(data).__name__}")
         try:
             return cls(
                 ee_pose=data["ee_pose"],
                 gripper=data.get("gripper", 0.0),
-                objects=dict(data.get("objects", {})),
-                facts=dict(data.get("facts", {})),
+                objects=data.get("objects", {}),
+                facts=data.get("facts", {}),
             )
         except KeyError as err:
             raise GtnInputError(f"state dict is missing field {err.args[0]!r}") from None

@@ -3,6 +3,7 @@
 from gtn_torch.data.demonstrations import (
     FORMAT_VERSION,
     Demonstration,
+    check_demonstrations,
     group_by_skill,
     load_demonstrations,
     read_file_attrs,
@@ -12,6 +13,7 @@ from gtn_torch.data.demonstrations import (
 __all__ = [
     "FORMAT_VERSION",
     "Demonstration",
+    "check_demonstrations",
     "group_by_skill",
     "load_demonstrations",
     "read_file_attrs",

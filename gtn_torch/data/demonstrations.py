@@ -11,7 +11,11 @@ Layout (``docs/demonstrations.md``), in the spirit of robomimic::
         gripper   (T,)      float64 in [0, 1]
         objects/<name> (T, 7) float64 object poses
 
-Every load is validated; an error names the file, the group and the field.
+Every load is validated; an error names the file, the group and the field. ``success`` must be a
+boolean (a string ``'False'`` is refused, not read as true). :func:`check_demonstrations` matches
+demonstrations to an application's skills and branches (a demonstration of a skill the application
+does not have is refused, naming the file, group and skill, never dropped silently);
+``load_demonstrations(path, skills=app.skills)`` does both.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -46,6 +50,8 @@ class Demonstration:
         seed: the seed that reproduces it (instance and variation).
         success: whether the skill's effect was reached.
         goal: the task's goal state, if known.
+        source: where it was read from (``"<file>: group /demos/<key>"``; empty for in-memory ones),
+            for error messages.
     """
 
     skill: str
@@ -58,14 +64,21 @@ class Demonstration:
     seed: int = 0
     success: bool = True
     goal: State | None = None
+    source: str = dataclasses.field(default="", compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        self.times = np.asarray(self.times, dtype=np.float64)
-        self.ee_pose = np.asarray(self.ee_pose, dtype=np.float64)
-        self.gripper = np.asarray(self.gripper, dtype=np.float64)
-        self.objects = {str(k): np.asarray(v, dtype=np.float64) for k, v in self.objects.items()}
+        where = f"Demonstration({self.skill!r}, {self.branch!r})"
+        self.times = _float_array(self.times, where, "times", False)
+        self.ee_pose = _float_array(self.ee_pose, where, "ee_pose", False)
+        self.gripper = _float_array(self.gripper, where, "gripper", False)
+        if not isinstance(self.objects, Mapping):
+            _fail(where, "objects", f"expected a mapping name -> (T, 7) poses, got {type(self.objects).__name__}",
+                  False)
+        self.objects = {str(k): _float_array(v, where, f"objects/{k}", False) for k, v in self.objects.items()}
+        if not isinstance(self.facts, Sequence) or not all(isinstance(f, Mapping) for f in self.facts):
+            _fail(where, "facts", "expected a list of T fact dicts", False)
         self.facts = [dict(f) for f in self.facts]
-        _validate(self, where=f"Demonstration({self.skill!r}, {self.branch!r})")
+        _validate(self, where=where)
 
     def __len__(self) -> int:
         return int(self.times.shape[0])
@@ -120,6 +133,13 @@ def _fail(where: str, field: str, msg: str, file_error: bool) -> None:
     raise cls(f"{where}: field {field!r}: {msg}")
 
 
+def _float_array(value: Any, where: str, field: str, file_error: bool) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        _fail(where, field, f"expected numbers ({err})", file_error)
+
+
 def _check_poses(arr: np.ndarray, T: int, where: str, field: str, file_error: bool) -> None:
     if arr.shape != (T, 7):
         _fail(where, field, f"expected shape ({T}, 7), got {arr.shape}", file_error)
@@ -155,8 +175,15 @@ def _validate(d: Demonstration, where: str, file_error: bool = False) -> None:
         _check_poses(arr, T, where, f"objects/{name}", file_error)
     if len(d.facts) != T:
         _fail(where, "facts", f"expected {T} fact dicts (one per step), got {len(d.facts)}", file_error)
-    if not d.skill or not d.branch:
-        _fail(where, "skill/branch", "must be non-empty strings", file_error)
+    for field in ("skill", "branch"):
+        if not isinstance(getattr(d, field), str) or not getattr(d, field):
+            _fail(where, field, f"must be a non-empty string, got {getattr(d, field)!r}", file_error)
+    if not isinstance(d.success, bool | np.bool_):
+        _fail(where, "success", f"must be a boolean, got {d.success!r} ({type(d.success).__name__})", file_error)
+    if isinstance(d.seed, bool) or not isinstance(d.seed, int | np.integer):
+        _fail(where, "seed", f"must be an integer, got {d.seed!r} ({type(d.seed).__name__})", file_error)
+    if d.goal is not None and not isinstance(d.goal, State):
+        _fail(where, "goal", f"must be a State or None, got {type(d.goal).__name__}", file_error)
 
 
 def save_demonstrations(
@@ -205,12 +232,19 @@ def read_file_attrs(path: str | os.PathLike) -> dict[str, Any]:
         return {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
 
 
-def load_demonstrations(path: str | os.PathLike) -> list[Demonstration]:
+def load_demonstrations(
+    path: str | os.PathLike, skills: Mapping[str, Any] | Iterable[str] | None = None
+) -> list[Demonstration]:
     """Read and validate every demonstration of ``path``, in group-name order.
+
+    Args:
+        skills: the application's skills (name -> ``SkillSpec``, or names): if given, every
+            demonstration is checked against them with :func:`check_demonstrations`.
 
     Raises:
         ModelFormatError: wrong or missing format_version, a missing group/dataset/attribute, a wrong
-            shape, NaN, an unnormalised quaternion; the message names the file, the group and the field.
+            shape or type (``success`` not a boolean), NaN, an unnormalised quaternion, a skill or
+            branch the application does not have; the message names the file, the group and the field.
     """
     import h5py
 
@@ -250,18 +284,72 @@ def load_demonstrations(path: str | os.PathLike) -> list[Demonstration]:
                 raise ModelFormatError(f"{where}: field 'facts': expected a JSON list of dicts")
             objects = {}
             if "objects" in g:
+                if not isinstance(g["objects"], h5py.Group):
+                    raise ModelFormatError(f"{where}: field 'objects': expected a group of (T, 7) datasets")
                 for name in g["objects"]:
-                    objects[name] = np.asarray(g["objects"][name][()], dtype=np.float64)
+                    if not isinstance(g["objects"][name], h5py.Dataset):
+                        raise ModelFormatError(f"{where}: field 'objects/{name}': expected a dataset")
+                    objects[name] = _float_array(g["objects"][name][()], where, f"objects/{name}", True)
             d = Demonstration.__new__(Demonstration)
-            d.skill, d.branch = str(g.attrs["skill"]), str(g.attrs["branch"])
-            d.times = np.asarray(g["times"][()], dtype=np.float64)
-            d.ee_pose = np.asarray(g["ee_pose"][()], dtype=np.float64)
-            d.gripper = np.asarray(g["gripper"][()], dtype=np.float64)
+            d.skill, d.branch = _attr_str(g.attrs["skill"]), _attr_str(g.attrs["branch"])
+            d.times = _float_array(g["times"][()], where, "times", True)
+            d.ee_pose = _float_array(g["ee_pose"][()], where, "ee_pose", True)
+            d.gripper = _float_array(g["gripper"][()], where, "gripper", True)
             d.objects, d.facts = objects, facts
-            d.seed, d.success, d.goal = int(g.attrs["seed"]), bool(g.attrs["success"]), goal
+            d.seed, d.success, d.goal = g.attrs["seed"], g.attrs["success"], goal
+            d.source = where
             _validate(d, where, file_error=True)
+            d.seed, d.success = int(d.seed), bool(d.success)
             out.append(d)
+    if skills is not None:
+        check_demonstrations(out, skills, source=path)
     return out
+
+
+def _attr_str(value: Any) -> Any:
+    """h5py gives str attributes as ``str`` (bytes for fixed-length ones); others stay as they are."""
+    return value.decode(errors="replace") if isinstance(value, bytes) else value
+
+
+def check_demonstrations(
+    demos: Sequence[Demonstration],
+    skills: Mapping[str, Any] | Iterable[str],
+    source: str | os.PathLike | None = None,
+) -> None:
+    """Refuse demonstrations that do not belong to the application.
+
+    Args:
+        demos: demonstrations (e.g. from :func:`load_demonstrations`).
+        skills: the application's skills: name -> ``SkillSpec`` (branches and objects are checked
+            too) or just the names.
+        source: the file they came from (named in the message when a demo has no ``source``).
+
+    Raises:
+        ModelFormatError: a demonstration of a skill the application does not have, of a branch its
+            skill does not have, or lacking one of the skill's objects; the message names the file,
+            the group, the skill (and branch / object).
+    """
+    specs = dict(skills) if isinstance(skills, Mapping) else {str(n): None for n in skills}
+    for i, d in enumerate(demos):
+        where = d.source or (f"{source}: demos[{i}]" if source is not None else f"demos[{i}]")
+        if d.skill not in specs:
+            raise ModelFormatError(
+                f"{where}: a demonstration of skill {d.skill!r}, which the application does not have "
+                f"(its skills: {sorted(specs)})"
+            )
+        spec = specs[d.skill]
+        if spec is None:
+            continue
+        branches = list(getattr(spec, "branches", ()))
+        if branches and d.branch not in branches:
+            raise ModelFormatError(
+                f"{where}: skill {d.skill!r} has no branch {d.branch!r} (its branches: {branches})"
+            )
+        missing = [o for o in getattr(spec, "objects", ()) if o not in d.objects]
+        if missing:
+            raise ModelFormatError(
+                f"{where}: a demonstration of skill {d.skill!r} lacks the poses of its objects {missing}"
+            )
 
 
 def group_by_skill(demos: Sequence[Demonstration]) -> dict[str, list[Demonstration]]:
