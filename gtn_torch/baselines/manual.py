@@ -5,8 +5,9 @@ A designer writes the rules in YAML from the task description: thresholds on obj
 facts. The first rule whose conditions all hold names the next ``(skill, branch)``; when no rule
 matches, the episode fails with reason ``no_rule`` (and ``info`` says where).
 
-Rule file schema (``format_version: 1``; loaded with ``yaml.safe_load``, validated on load; every
-error names the file, the rule index and the field)::
+Rule file schema (``format_version: 1``; loaded with a safe YAML loader that refuses repeated keys,
+validated on load; every error names the file, the rule index and the field; fact values are checked
+against the application's ``fact_schema``)::
 
     format_version: 1
     application: bin_sorting        # must equal Application.name
@@ -73,6 +74,34 @@ def _err(path: str, where: str, msg: str) -> GtnInputError:
     return GtnInputError(f"{path}: {where}: {msg}")
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.safe_load`` that refuses a key given twice in one mapping (plain YAML keeps the last one
+    silently: a second ``when:`` would drop the first's conditions)."""
+
+
+def _no_duplicates(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        try:
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"key {key!r} given twice (first on line {seen[key] + 1})", key_node.start_mark
+                )
+        except TypeError:  # an unhashable key: the default constructor reports it
+            break
+        seen[key] = key_node.start_mark.line
+    return loader.construct_mapping(node, deep=deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
+
+
+def _unknown(raw: Mapping, allowed: set[str]) -> list[str]:
+    """Unknown keys (any type: a YAML key may be a number) as sortable text."""
+    return sorted(repr(k) if not isinstance(k, str) else k for k in raw if k not in allowed)
+
+
 def _intervals(value: Any, path: str, where: str, lim: tuple[float, float] | None) -> Intervals:
     """``[lo, hi]`` or ``[[lo, hi], ...]`` -> tuple of (lo, hi) with lo <= hi (within ``lim``)."""
     def one(v: Any) -> tuple[float, float]:
@@ -104,7 +133,7 @@ class PoseCondition:
     def __init__(self, raw: Mapping[str, Any], path: str, where: str, names: set[str] | None) -> None:
         if not isinstance(raw, Mapping):
             raise _err(path, where, f"expected a mapping, got {type(raw).__name__}")
-        unknown = sorted(set(raw) - _POSE_KEYS)
+        unknown = _unknown(raw, _POSE_KEYS)
         if unknown:
             raise _err(path, where, f"unknown fields {unknown}; allowed: {sorted(_POSE_KEYS)}")
         if "of" not in raw or not isinstance(raw["of"], str):
@@ -168,11 +197,12 @@ class Rule:
     """One rule: conditions (AND) and the ``(skill, branch)`` it names."""
 
     def __init__(self, raw: Any, index: int, path: str, app: Application | None,
-                 names: set[str] | None, fact_names: set[str] | None) -> None:
+                 names: set[str] | None, fact_names: set[str] | None,
+                 fact_schema: Mapping[str, Any] | None = None) -> None:
         where = f"rules[{index}]"
         if not isinstance(raw, Mapping):
             raise _err(path, where, f"expected a mapping, got {type(raw).__name__}")
-        unknown = sorted(set(raw) - _RULE_KEYS)
+        unknown = _unknown(raw, _RULE_KEYS)
         if unknown:
             raise _err(path, where, f"unknown fields {unknown}; allowed: {sorted(_RULE_KEYS)}")
         name = raw.get("name")
@@ -185,6 +215,10 @@ class Rule:
             raise _err(path, f"{where}.then", f"expected {{skill: ..., branch: ...}}, got {then!r}")
         self.skill = then["skill"]
         self.branch = then.get("branch")
+        if not isinstance(self.skill, str) or not self.skill:
+            raise _err(path, f"{where}.then.skill", f"expected a skill name, got {self.skill!r}")
+        if self.branch is not None and (not isinstance(self.branch, str) or not self.branch):
+            raise _err(path, f"{where}.then.branch", f"expected a branch name, got {self.branch!r}")
         if app is not None:
             if self.skill not in app.skills:
                 raise _err(path, f"{where}.then.skill", f"unknown skill {self.skill!r}; skills: {sorted(app.skills)}")
@@ -202,7 +236,7 @@ class Rule:
         when = raw.get("when") or {}
         if not isinstance(when, Mapping):
             raise _err(path, f"{where}.when", f"expected a mapping, got {type(when).__name__}")
-        unknown = sorted(set(when) - _WHEN_KEYS)
+        unknown = _unknown(when, _WHEN_KEYS)
         if unknown:
             raise _err(path, f"{where}.when", f"unknown fields {unknown}; allowed: {sorted(_WHEN_KEYS)}")
         self.gripper: bool | None = when.get("gripper")
@@ -214,10 +248,18 @@ class Rule:
         self.facts: dict[str, tuple] = {}
         for k, v in facts.items():
             if fact_names is not None and k not in fact_names:
-                raise _err(path, f"{where}.when.facts.{k}", f"unknown fact; known: {sorted(fact_names)}")
+                raise _err(path, f"{where}.when.facts.{k}", f"unknown fact; known: {sorted(map(str, fact_names))}")
             vals = tuple(v) if isinstance(v, list | tuple) else (v,)
             if not vals or not all(isinstance(x, bool | int | float | str) for x in vals):
                 raise _err(path, f"{where}.when.facts.{k}", f"expected a value or a list of values, got {v!r}")
+            kind = (fact_schema or {}).get(k)
+            # a value perception never reports would make the rule silently never match
+            if kind == "bool" and not all(isinstance(x, bool) for x in vals):
+                raise _err(path, f"{where}.when.facts.{k}", f"expected true or false, got {v!r}")
+            if isinstance(kind, list | tuple):
+                bad = [x for x in vals if x not in kind]
+                if bad:
+                    raise _err(path, f"{where}.when.facts.{k}", f"values {bad} are not reported; known: {list(kind)}")
             self.facts[k] = vals
         poses = when.get("poses") or []
         if not isinstance(poses, list):
@@ -263,31 +305,33 @@ class RuleSet:
         except OSError as e:
             raise GtnInputError(f"{p}: cannot read the rule file ({e})") from None
         try:
-            raw = yaml.safe_load(text)
+            raw = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
         except yaml.YAMLError as e:
             raise GtnInputError(f"{p}: not valid YAML: {e}") from None
         if not isinstance(raw, Mapping):
             raise _err(p, "top level", f"expected a mapping, got {type(raw).__name__}")
-        unknown = sorted(set(raw) - _TOP_KEYS)
+        unknown = _unknown(raw, _TOP_KEYS)
         if unknown:
             raise _err(p, "top level", f"unknown fields {unknown}; allowed: {sorted(_TOP_KEYS)}")
-        if raw.get("format_version") != FORMAT_VERSION:
+        version = raw.get("format_version")
+        if isinstance(version, bool) or version != FORMAT_VERSION:
             raise _err(p, "format_version", f"expected {FORMAT_VERSION}, got {raw.get('format_version')!r}")
         self.application = raw.get("application")
         if not isinstance(self.application, str):
             raise _err(p, "application", f"expected the application's name, got {self.application!r}")
-        names = fact_names = None
+        names = fact_names = fact_schema = None
         if app is not None:
             if self.application != app.name:
                 raise _err(p, "application", f"rules are for {self.application!r}, the application is {app.name!r}")
             probe = app.sample_instance(0)
             names = set(probe.initial.objects)
             fact_names = set(probe.initial.facts) | set(probe.goal.facts)
+            fact_schema = dict(app.fact_schema)
         self.description = str(raw.get("description", ""))
         rules = raw.get("rules")
         if not isinstance(rules, list) or not rules:
             raise _err(p, "rules", f"expected a non-empty list of rules, got {rules!r}")
-        self.rules = [Rule(r, i, p, app, names, fact_names) for i, r in enumerate(rules)]
+        self.rules = [Rule(r, i, p, app, names, fact_names, fact_schema) for i, r in enumerate(rules)]
         seen: dict[str, int] = {}
         for r in self.rules:
             if r.name in seen:
