@@ -327,6 +327,14 @@ def test_good_journal_replays_and_a_non_object_line_is_named(taught, tmp_path):
         resume(d)
 
 
+def test_a_journal_that_is_not_there_is_refused_when_it_must_exist(tmp_path):
+    assert read_journal(tmp_path / "none.jsonl") == []  # a journal not yet written
+    with pytest.raises(GtnInputError, match="none.jsonl: no such journal file"):
+        read_journal(tmp_path / "none.jsonl", missing_ok=False)
+    with pytest.raises(GtnInputError, match="no such journal file"):
+        read_journal(tmp_path)  # a directory
+
+
 def _ckpt_edit(fn):
     def edit(ckpt):
         fn(ckpt)

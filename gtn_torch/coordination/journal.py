@@ -106,16 +106,22 @@ def lock_directory(directory: str | os.PathLike, what: str = "run directory") ->
     return lock
 
 
-def read_journal(path: str | os.PathLike) -> list[dict]:
-    """All complete lines of a journal file (a torn last line is ignored; a bad line inside raises)."""
-    return [rec for _, rec in read_journal_lines(path)]
+def read_journal(path: str | os.PathLike, missing_ok: bool = True) -> list[dict]:
+    """All complete lines of a journal file (a torn last line is ignored; a bad line inside raises).
+
+    ``missing_ok=False``: a missing file raises :class:`GtnInputError` (a replay of a file that is not
+    there must not silently replay nothing)."""
+    return [rec for _, rec in read_journal_lines(path, missing_ok)]
 
 
-def read_journal_lines(path: str | os.PathLike) -> list[tuple[int, dict]]:
+def read_journal_lines(path: str | os.PathLike, missing_ok: bool = True) -> list[tuple[int, dict]]:
     """``[(line number (1-based), record)]`` of the complete lines; a line that is not a JSON object
-    raises :class:`ModelFormatError` naming the file and line. A missing file has no lines."""
+    raises :class:`ModelFormatError` naming the file and line. A missing file has no lines (or raises
+    with ``missing_ok=False``)."""
     path = Path(path)
-    if not path.exists():
+    if not path.is_file():
+        if path.exists() or not missing_ok:
+            raise GtnInputError(f"{path}: no such journal file")
         return []
     raw = path.read_text(encoding="utf-8")
     lines = raw.split("\n")
