@@ -144,3 +144,22 @@ def test_sigkill_mid_run_then_resume_loses_nothing(tmp_path):
     state.journal.close()
     ends = [r["episode"] for r in read_journal(journal) if r["kind"] == "episode_end"]
     assert sorted(ends) == list(range(N_EPISODES))
+
+
+def test_one_process_may_reopen_its_journal_and_closing_frees_it_for_another(tmp_path):
+    """The lock keeps other processes out, not this one (a journal, then a resume of it); the last close drops it."""
+    probe = (
+        "import sys\nfrom gtn_torch.coordination import Journal\n"
+        "try:\n    Journal(sys.argv[1]).close(); print('free')\nexcept Exception as e:\n    print(type(e).__name__)\n"
+    )
+
+    def other_process_sees() -> str:
+        env = {**os.environ, "PYTHONPATH": str(TESTS.parent)}
+        out = subprocess.run([sys.executable, "-c", probe, str(tmp_path)], capture_output=True, env=env, timeout=120)
+        return out.stdout.decode().strip()
+
+    first = Journal(tmp_path)
+    second = Journal(tmp_path)  # same process: allowed
+    first.close()
+    second.close()
+    assert other_process_sees() == "free"  # (held, it is refused: see test_bad_inputs' kill tests)
