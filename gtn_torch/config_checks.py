@@ -21,6 +21,7 @@ from gtn_torch.errors import GtnInputError
 
 _MISSING = object()
 EXECUTORS = ("learned", "expert")
+TEST_MODES = ("autonomous", "assisted")
 
 
 def _get(cfg: Any, key: str, default: Any = _MISSING) -> Any:
@@ -109,6 +110,20 @@ def _check_task(cfg: Any) -> None:
         raise GtnInputError(f"config: task.params: {err}") from None
 
 
+def _check_selectors(cfg: Any) -> None:
+    edge = _get(cfg, "selector.edge", None)
+    if edge is None:  # an older layout without a separate edge selector group
+        return
+    from gtn_torch.selectors.base import SELECTORS
+
+    kind = _str(cfg, "selector.edge.selector_type")
+    if kind not in SELECTORS:
+        raise GtnInputError(f"config: selector.edge.selector_type must be one of {sorted(SELECTORS)}, got {kind!r}")
+    if SELECTORS[kind].needs_state:
+        raise GtnInputError(f"config: selector.edge.selector_type {kind} needs states; edge selectors take features")
+    _mapping(cfg, "selector.edge.params", {})
+
+
 def _check_operator(cfg: Any) -> None:
     op = _mapping(cfg, "operator")
     target = str(op.get("_target_", ""))
@@ -140,8 +155,9 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     application's ranges), ``skills.*`` (executor, ``demos_per_branch >= 1``, ``demo_seed``, fit
     options), ``coordinator.*`` (rho bounds in [0, 1), ``max_steps >= 1``, ``min_samples >= 0``,
     ``novelty_threshold`` null or > 0, ``checkpoint_every >= 1``), ``loop.*`` (``n_train >= 0``,
-    ``n_test >= 1``, seeds, ``figure_every >= 0``), ``method.name``, and the operator (``replay``
-    needs an existing ``operator.path``; ``epsilon`` in [0, 1]).
+    ``n_test >= 1``, ``block >= 1``, ``test_mode``, seeds, ``figure_every >= 0``), ``method.name``,
+    ``coordinator.confirm_below`` (null or in (0, 1)), the edge selector type, and the operator
+    (``replay`` needs an existing ``operator.path``; ``epsilon`` in [0, 1]).
     """
     if not isinstance(cfg, Mapping | DictConfig):
         raise GtnInputError(f"config: expected a mapping, got {type(cfg).__name__}")
@@ -181,7 +197,10 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     if nov is not None and nov <= 0:
         raise GtnInputError(f"config: coordinator.novelty_threshold must be null or > 0, got {nov}")
     _int(cfg, "coordinator.checkpoint_every", minimum=1, default=1)
-    for key in ("frozen", "learn_stop"):
+    confirm = _number(cfg, "coordinator.confirm_below", default=None, allow_none=True)
+    if confirm is not None and not 0.0 < confirm < 1.0:
+        raise GtnInputError(f"config: coordinator.confirm_below must be null or a probability in (0, 1), got {confirm}")
+    for key in ("frozen", "learn_stop", "autonomous"):
         if _get(cfg, f"coordinator.{key}", None) is not None:
             _bool(cfg, f"coordinator.{key}")
 
@@ -191,5 +210,10 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     _int(cfg, "loop.train_seed", minimum=0)
     _int(cfg, "loop.test_seed", minimum=0)
     _int(cfg, "loop.figure_every", minimum=0, default=0)
+    _int(cfg, "loop.block", minimum=1, default=5)
+    mode = _get(cfg, "loop.test_mode", "autonomous")
+    if mode not in TEST_MODES:
+        raise GtnInputError(f"config: loop.test_mode must be one of {list(TEST_MODES)}, got {mode!r}")
     _bool(cfg, "loop.progress", default=True)
+    _check_selectors(cfg)
     _check_operator(cfg)

@@ -97,6 +97,11 @@ CONFIG_CASES = [
     (["task.params.p_corner=high"], "task.params.p_corner"),
     (["task=assembly", "task.params.lying_cone_deg=nan"], "task.params.lying_cone_deg"),
     (["task.name=kitchen"], "task.name"),
+    (["coordinator.confirm_below=1.5"], "coordinator.confirm_below"),
+    (["loop.test_mode=exam"], "loop.test_mode"),
+    (["loop.block=0"], "loop.block"),
+    (["selector.edge.selector_type=Oracle"], "selector.edge.selector_type"),
+    (["selector.edge.selector_type=GaussianPreconditionSelector"], "selector.edge.selector_type"),
 ]
 
 
@@ -116,6 +121,8 @@ def test_bad_config_is_refused_naming_the_key(overrides, key):
         ["method=tph", "experiment=smoke"],
         ["operator=noisy"],
         ["coordinator.novelty_threshold=null"],
+        ["selector/edge=bayesian", "selector/branch=bayesian"],
+        ["coordinator.confirm_below=0.3", "loop.test_mode=assisted"],
     ],
 )
 def test_good_configs_pass(overrides):
@@ -144,8 +151,9 @@ CONTRADICTIONS = [
     (["task=assembly"], "task.name is 'bin_sorting'.*task.name = 'assembly'"),
     (["method=ful"], "ful"),
     (["features=logmap"], "features"),
-    (["selector=precondition"], "selector"),
-    (["skills.demo_seed=5"], "skills.demo_seed is 0.*= 5"),
+    (["selector/branch=precondition"], "selector.branch"),
+    (["selector/edge=bayesian"], "selector.edge"),
+    (["skills.demo_seed=5"], "skills.demo_seed is 2.*= 5"),
     (["skills.demos_per_branch=3"], "skills.demos_per_branch is 2.*= 3"),
     (["coordinator.rho_edge=0.5"], "coordinator.rho_edge is 0.8.*= 0.5"),
     (["experiment=smoke"], "experiment=smoke"),

@@ -224,8 +224,8 @@ def test_frozen_mode_counts_needs_human_and_learns_nothing():
     # learn only from lying-cap-to-peg tasks: pick -> drop is unknown
     for seed in range(4):
         coord.run_instance(app.sample_instance(seed, to_peg=True, standing=False))
-    before = {k: s.state_dict() for k, s in coord.gtn.selectors.items()}
-    branch_before = {k: s.state_dict() for k, s in coord.branch_selectors.items()}
+    before = {k: s.to_json_dict() for k, s in coord.gtn.selectors.items()}
+    branch_before = {k: s.to_json_dict() for k, s in coord.branch_selectors.items()}
     edges_before = coord.gtn.edge_list()
     coord.config = CoordinatorConfig(frozen=True, novelty_threshold=3.0)
     r = coord.run_instance(app.sample_instance(99, to_peg=False, standing=False))
@@ -235,8 +235,8 @@ def test_frozen_mode_counts_needs_human_and_learns_nothing():
     assert pick_step.node == "pick" and pick_step.edge_queried and pick_step.edge_reason == "novel"
     assert r.network_queries == sum(s.edge_reason != "confident" for s in r.steps) >= 1
     # nothing learned: same data, same edges
-    assert {k: s.state_dict() for k, s in coord.gtn.selectors.items()} == before
-    assert {k: s.state_dict() for k, s in coord.branch_selectors.items()} == branch_before
+    assert {k: s.to_json_dict() for k, s in coord.gtn.selectors.items()} == before
+    assert {k: s.to_json_dict() for k, s in coord.branch_selectors.items()} == branch_before
     assert coord.gtn.edge_list() == edges_before and ("pick", "drop") not in edges_before
 
 
@@ -313,12 +313,12 @@ def test_corrective_operator_fixes_confident_wrong_decisions():
     plain = make_coordinator(app, SimulatedOperator(app))
     plain.gtn = coord.gtn
     plain.branch_selectors = coord.branch_selectors
-    state_dicts = {k: s.state_dict() for k, s in coord.gtn.selectors.items()}
+    state_dicts = {k: s.to_json_dict() for k, s in coord.gtn.selectors.items()}
     r1 = plain.run_instance(app.sample_instance(1, to_peg=True, standing=True))
     assert r1.confident_wrong_skills >= 1 and r1.skill_corrections == 0
     # a corrective operator overrides it and the override is learned
     for k, s in coord.gtn.selectors.items():
-        s.load_state_dict(state_dicts[k])
+        s.load_json_dict(state_dicts[k])
     fix = make_coordinator(app, CorrectiveOperator(app))
     fix.gtn, fix.branch_selectors = coord.gtn, coord.branch_selectors
     r2 = fix.run_instance(app.sample_instance(1, to_peg=True, standing=True))
@@ -384,3 +384,65 @@ def test_branch_selectors_from_demos_predict_demo_branches():
     assert torch.isclose(
         sel["pick"].predict_proba(chain(demos["pick"][0][0], "pick")).sum(), torch.tensor(1.0).double()
     )
+
+
+def test_autonomous_mode_asks_nobody_and_counts_what_it_would_have_asked():
+    """The test phase's default: every decision acts on the argmax; would-ask and wrong ones are counted
+    against the ground truth (here, an untrained network: every edge decision would ask)."""
+    app = ToyApp()
+
+    class Refuses(SimulatedOperator):
+        def choose_skill(self, *args, **kwargs):
+            raise AssertionError("the autonomous test phase consulted the operator")
+
+        choose_branch = choose_skill
+
+    coord = make_coordinator(app, Refuses(app), CoordinatorConfig(frozen=True, autonomous=True))
+    empty = coord.run_instance(app.sample_instance(3))
+    assert not empty.success and empty.reason == "no_edges" and empty.would_ask_network == 1
+    # teach it, then test autonomously: with enough answers nothing would ask and it solves the task
+    teacher = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(novelty_threshold=3.0))
+    for seed in range(40):
+        teacher.run_instance(app.sample_instance(seed))
+    coord.gtn, coord.branch_selectors = teacher.gtn, teacher.branch_selectors
+    results = [coord.run_instance(app.sample_instance(1000 + s)) for s in range(10)]
+    assert all(r.success for r in results)
+    for r in results:
+        assert r.network_queries == r.branch_queries == 0
+        assert r.would_ask_network == sum(s.edge_would_ask for s in r.steps)
+        assert r.would_ask_branch == sum(s.branch_would_ask for s in r.steps)
+        assert all(s.skill_correct for s in r.steps)  # checked against the expert at every step
+
+
+def test_a_contradicting_answer_is_asked_again_and_the_majority_learned():
+    """With ``confirm_below``, an answer the data give little probability is confirmed before it is learned:
+    a slip (wrong first answer, right ones after) is not taught; each repeat counts as a human input."""
+    app = ToyApp()
+
+    class SlipsOnce(SimulatedOperator):
+        slipped = False
+
+        def choose_branch(self, skill, state, goal, candidates):
+            right = super().choose_branch(skill, state, goal, candidates)
+            if not self.slipped and skill == "pick":
+                self.slipped = True
+                return "left" if right == "right" else "right"
+            return right
+
+    coord = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(novelty_threshold=3.0))
+    for seed in range(20):  # consistent data first
+        coord.run_instance(app.sample_instance(seed))
+    coord.operator = SlipsOnce(app)
+    coord.config = CoordinatorConfig(rho_branch=0.999999, confirm_below=0.15)  # pick always asks; p(slip) 0.08
+    before = coord.branch_selectors["pick"].n_samples
+    result = coord.run_instance(app.sample_instance(5))
+    assert coord.operator.slipped and result.success
+    assert result.confirmations == 2  # the repeat disagreed with the slip, so a third answer decided
+    sel = coord.branch_selectors["pick"]
+    assert sel.n_samples == before + 1 and sel.y[-1] == app.expert_decision(*_start(app, 5))[1]
+    assert result.human_inputs == result.network_queries + result.branch_queries + 2
+
+
+def _start(app: ToyApp, seed: int):
+    inst = app.sample_instance(seed)
+    return inst.initial, inst.goal

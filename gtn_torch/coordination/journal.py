@@ -44,6 +44,9 @@ CHECKPOINT_NAME = "checkpoint.json"
 FORMAT_VERSION = 1
 EDGE_KINDS = ("skill", "correct_skill", "stop")
 BRANCH_KINDS = ("branch", "correct_branch")
+#: lines that are recorded but never replayed (the coordinator's learning of a confirmed answer is
+#: the ``skill`` / ``branch`` line that follows them)
+RECORD_KINDS = ("episode_end", "confirm_skill", "confirm_branch")
 
 
 LOCK_NAME = ".lock"
@@ -191,7 +194,7 @@ class Journal:
             "format_version": FORMAT_VERSION,
             "journal_lines": self.n_lines,
             "gtn": gtn.state_dict(),
-            "branch_selectors": {k: s.state_dict() for k, s in branch_selectors.items()},
+            "branch_selectors": {k: s.to_json_dict() for k, s in branch_selectors.items()},
             "meta": dict(meta or {}),
         }
         atomic_write_text(self.checkpoint_path, json.dumps(state, default=_json_default))
@@ -269,10 +272,12 @@ def check_record(
     non-finite values.
     """
     kind = rec.get("kind")
-    if not rec.get("learn", False):
+    if kind in RECORD_KINDS or not rec.get("learn", False):
         return
-    if kind not in EDGE_KINDS + BRANCH_KINDS:
-        raise ModelFormatError(f"{where}: unknown learning kind {kind!r}; expected one of {EDGE_KINDS + BRANCH_KINDS}")
+    if kind not in EDGE_KINDS + BRANCH_KINDS:  # a learning line that would not be replayed: a silent loss
+        raise ModelFormatError(
+            f"{where}: unknown learning kind {kind!r}; expected one of {EDGE_KINDS + BRANCH_KINDS + RECORD_KINDS}"
+        )
     known = set(skills) if skills is not None else set(branch_selectors)
     from gtn_torch.coordination.gtn import START, STOP
 

@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-from gtn_torch.errors import GtnInputError
+from gtn_torch.errors import GtnInputError, ModelFormatError
 from gtn_torch.selectors.base import Selector, register_selector
 from gtn_torch.state import State
 
@@ -38,13 +38,20 @@ class GaussianPreconditionSelector(Selector):
         classes: Iterable[str] = (),
         loglik_fn: Callable[[State], Mapping[str, float]] | None = None,
         novelty_floor: float = 0.05,
+        feature_fn: Callable[[State], torch.Tensor] | None = None,
+        novelty_per_class: bool = False,
     ) -> None:
-        super().__init__(classes, novelty_floor=novelty_floor)
+        super().__init__(classes, novelty_floor=novelty_floor, novelty_per_class=novelty_per_class)
         if loglik_fn is None or not callable(loglik_fn):
             raise GtnInputError(
                 f"loglik_fn: expected a callable State -> {{branch: loglik}}, got {loglik_fn!r}"
             )
+        if feature_fn is not None and not callable(feature_fn):
+            raise GtnInputError(f"feature_fn: expected a callable State -> (d,) feature, got {feature_fn!r}")
         self.loglik_fn = loglik_fn
+        # The novelty rule is the one every method shares (the base class's, on the branch feature v),
+        # so TPH differs from GTN only in how it scores the branches.
+        self.feature_fn = feature_fn
         self._states: list[dict] = []
 
     def _check_state(self, x: Any) -> State:
@@ -56,6 +63,11 @@ class GaussianPreconditionSelector(Selector):
         state = self._check_state(x)
         self.add_class(y)
         self._states.append(state.to_dict())
+        if self.feature_fn is not None:
+            feature = self._check_x(self.feature_fn(state))
+            prev = self.train_X if self._y else torch.zeros(0, feature.shape[0], dtype=torch.float64)
+            self.dim = feature.shape[0]
+            self.train_X = torch.cat([prev, feature[None].clone()])
         self._y.append(y)
         self.fitted = True
 
@@ -87,24 +99,30 @@ class GaussianPreconditionSelector(Selector):
             return torch.full_like(ll, 1.0 / len(ll))
         return torch.softmax(ll, dim=0)
 
-    def novelty(self, x: Any) -> float:
-        """Not defined for likelihood-based selection: always 0 (never forces a query)."""
-        return 0.0
+    def novelty(self, x: Any, label: str | None = None) -> float:
+        """The shared novelty rule (:meth:`Selector.novelty`) on ``feature_fn(x)``; 0 without a
+        ``feature_fn`` (the likelihoods alone never force a query)."""
+        if self.feature_fn is None:
+            return 0.0
+        return super().novelty(self.feature_fn(self._check_state(x)), label)
 
-    @property
-    def X(self) -> torch.Tensor:
-        return torch.zeros(len(self._y), 0, dtype=torch.float64)
-
-    def state_dict(self) -> dict:
-        out = super().state_dict()
-        out["X"] = [[] for _ in self._y]
+    def to_json_dict(self) -> dict:
+        out = super().to_json_dict()
+        if self.feature_fn is None:
+            out["X"] = [[] for _ in self._y]
         out["model"] = {"states": list(self._states)}
         return out
 
-    def _load_model_state(self, state: Any) -> None:
-        self._states = list(state.get("states", []))
-        self._X = []
+    def _extra_model_state(self) -> dict:
+        return {"states": list(self._states)}
 
-    def load_state_dict(self, state: Mapping) -> None:
-        super().load_state_dict(state)
-        self._X = []
+    def _load_extra_model_state(self, state: Any) -> None:
+        self._states = list(state.get("states", []))
+
+    def _check_loaded(self) -> None:
+        if len(self._states) != len(self._y):
+            raise ModelFormatError(
+                f"selector state 'model.states': {len(self._states)} states but {len(self._y)} labels"
+            )
+        if self.train_X.numel() == 0:
+            self.train_X = torch.zeros(0, 0, dtype=torch.float64)

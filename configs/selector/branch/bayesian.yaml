@@ -1,0 +1,9 @@
+# Bayesian one-vs-rest logistic branch selector (gtn_torch.selectors.bayesian): Laplace posterior, probit
+# predictive, ARD over the branch feature's blocks. Its confidence falls away from the data, so it needs no
+# novelty rule (use with coordinator.novelty_threshold=null: ask iff the best branch has P <= 0.8).
+_target_: gtn_torch.selectors.factories.bayesian_selector_factory
+_partial_: true
+prior_precision: 1.0
+intercept_precision: 0.3
+scale_floor: 0.05          # feature units: the smallest spread taken as meaningful (5 cm)
+ard: true
