@@ -180,10 +180,13 @@ def test_resume_runs_the_saved_config_refuses_contradictions_and_leaves_finished
     full = main_job.run(make_cfg(tmp_path, demo_cache, common))
     lines_full = read_journal(journal)
     # the state a kill right after the second execution leaves: the checkpoint written at start (it
-    # covers no line: checkpoint_every is large), the journal up to the second episode_end, no summary
+    # covers no line: checkpoint_every is large), the journal and the episode records up to the second
+    # execution, no summary
     ends = [i for i, r in enumerate(lines_full) if r["kind"] == "episode_end"]
     text = journal.read_text().split("\n")
     journal.write_text("\n".join(text[: ends[1] + 1]) + "\n")
+    records = tmp_path / "episodes.jsonl"
+    records.write_text("\n".join(records.read_text().split("\n")[:2]) + "\n")
     (tmp_path / "summary.json").unlink()
     with pytest.raises(GtnInputError, match="loop.n_train is 4.*loop.n_train = 6"):
         main_job.run(make_cfg(tmp_path, demo_cache, [*common[:-2], "loop.n_train=6"]), ["loop.n_train=6"])
