@@ -50,7 +50,7 @@ def prepare_demonstrations(
     with open(path.with_suffix(".lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if path.exists():
-            return load_demonstrations(path), path
+            return load_demonstrations(path, skills=app.skills), path
         log.info("recording %d demonstrations per branch of %s (seed %d)", demos_per_branch, app.name, seed)
         t0 = time.perf_counter()
         demos = generate_demonstrations(app, seed=seed, demos_per_branch=demos_per_branch)
@@ -205,7 +205,7 @@ def build_coordinator(
             for name, spec in app.skills.items():
                 made = branch_selector_factory(spec)
                 kwargs[name] = {"loglik_fn": made.loglik_fn, "feature_fn": made.feature_fn}
-        state = resume(journal_dir, selector_kwargs=kwargs)
+        state = resume(journal_dir, selector_kwargs=kwargs, skills=app.skills)
         gtn, selectors, journal = state.gtn, state.branch_selectors, state.journal
         log.info("resumed from %s: %d journal lines replayed", journal_dir, state.replayed)
         episodes_done = len(state.episodes_completed)

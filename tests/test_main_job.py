@@ -165,3 +165,39 @@ def test_killed_main_job_resumes_and_its_summary_covers_the_whole_run(tmp_path, 
     assert summary["human_inputs"] == len(taught) > 0
     assert summary["n_train"] == 6 and len(summary["blocks"]) == 2
     assert sum(b["inputs_network"] + b["inputs_branch"] for b in summary["blocks"]) == len(taught)
+
+
+@pytest.mark.slow
+def test_resume_runs_the_saved_config_refuses_contradictions_and_leaves_finished_runs(tmp_path, demo_cache):
+    """A run killed after its second execution resumes from its journal with its own saved settings and
+    ends exactly as an uninterrupted run; a contradicting override is refused; a finished run is left alone."""
+    from gtn_torch.coordination.journal import read_journal
+    from gtn_torch.errors import GtnInputError
+
+    common = ["task=bin_sorting", "skills.executor=expert", "skills.demos_per_branch=1", "loop.n_test=1",
+              "loop.figure_every=0", "loop.n_train=4", "coordinator.checkpoint_every=100"]
+    journal = tmp_path / "journal" / "journal.jsonl"
+    full = main_job.run(make_cfg(tmp_path, demo_cache, common))
+    lines_full = read_journal(journal)
+    # the state a kill right after the second execution leaves: the checkpoint written at start (it
+    # covers no line: checkpoint_every is large), the journal and the episode records up to the second
+    # execution, no summary
+    ends = [i for i, r in enumerate(lines_full) if r["kind"] == "episode_end"]
+    text = journal.read_text().split("\n")
+    journal.write_text("\n".join(text[: ends[1] + 1]) + "\n")
+    records = tmp_path / "episodes.jsonl"
+    records.write_text("\n".join(records.read_text().split("\n")[:2]) + "\n")
+    (tmp_path / "summary.json").unlink()
+    with pytest.raises(GtnInputError, match="loop.n_train is 4.*loop.n_train = 6"):
+        main_job.run(make_cfg(tmp_path, demo_cache, [*common[:-2], "loop.n_train=6"]), ["loop.n_train=6"])
+    resumed = main_job.run(make_cfg(tmp_path, demo_cache, []), [])  # the README's resume: no overrides
+    lines_resumed = read_journal(journal)
+    strip = lambda lines: [{k: v for k, v in r.items() if k != "time"} for r in lines]  # noqa: E731
+    assert strip(lines_resumed) == strip(lines_full)  # nothing taught is lost, rewritten or repeated
+    assert {r["episode"] for r in lines_resumed if r["kind"] == "episode_end"} >= {0, 1, 2, 3}
+    assert full["human_inputs"] > 0 and resumed["train_task_success"] == 1.0
+    # a finished run: nothing is run and summary.json is not rewritten
+    before = (tmp_path / "summary.json").read_bytes()
+    again = main_job.run(make_cfg(tmp_path, demo_cache, []), [])
+    assert (tmp_path / "summary.json").read_bytes() == before
+    assert again["human_inputs"] == json.loads(before)["human_inputs"]
