@@ -157,7 +157,7 @@ def test_bad_inputs():
         lqr_track(A, B, Q, bad, R, x0)
     with pytest.raises(GtnInputError, match="do not broadcast"):
         lqr_track(A, B, Q.expand(2, 5, 3, 3), mu.expand(3, 5, 3), R, x0)
-    with pytest.raises(GtnInputError, match="not positive definite"):
+    with pytest.raises(GtnInputError, match="R: expected symmetric positive definite"):
         lqr_track(A, B, Q, mu, -torch.eye(2, dtype=f64), x0)
     with pytest.raises(GtnInputError, match="Sigma_pos"):
         track_gaussians(mu[..., :2], -torch.eye(2, dtype=f64).expand(5, 2, 2), x0[:2], 0.1, 1.0)
@@ -302,5 +302,144 @@ def test_fast_paths_reject_bad_input():
     huge[0, 0, 0], huge[0, 1, 0] = 1e308, 1e308  # the sum overflows but every entry is finite
     track_gaussians(huge[:1, :, :], Sigma[:1], x0[:1], 0.1, 0.1)  # runs (result is not checked)
     W = torch.linalg.inv(Sigma)
-    with pytest.raises(GtnInputError, match="W_pos: not positive semi-definite"):
+    with pytest.raises(GtnInputError, match="W_pos: expected symmetric positive semi-definite"):
         track_precisions(mu, -W, x0, 0.1, 0.1)
+
+
+# ---------------------------------------------------------------------------- input checks (issue 13)
+def test_indefinite_or_asymmetric_weights_are_named():
+    gen = torch.Generator().manual_seed(12)
+    A, B, Q, mu, R, x0 = _random_problem(gen, n=3, m=2, T=5)
+    Qbad = Q.clone()
+    Qbad[2] = torch.diag(torch.tensor([1.0, -0.5, 2.0], dtype=f64))  # symmetric, indefinite
+    with pytest.raises(GtnInputError, match="^Q: expected symmetric positive semi-definite.*eigenvalue -0.5"):
+        lqr_track(A, B, Qbad, mu, R, x0)
+    Qasym = Q.clone()
+    Qasym[1, 0, 2] += 0.1
+    with pytest.raises(GtnInputError, match="^Q: expected symmetric matrices"):
+        lqr_track(A, B, Qasym, mu, R, x0)
+    Rasym = R.clone()
+    Rasym[0, 1] += 0.1
+    with pytest.raises(GtnInputError, match="^R: expected symmetric matrices"):
+        lqr_track(A, B, Q, mu, Rasym, x0)
+    # PSD but singular Q (a zero block, as in position-only tracking) is fine, and rounding-level asymmetry too
+    Qpsd = Q.clone()
+    Qpsd[:, :, 2] = 0.0
+    Qpsd[:, 2, :] = 0.0
+    Qpsd[0, 0, 1] += 1e-14
+    lqr_track(A, B, Qpsd, mu, R, x0)
+    W = torch.linalg.inv(_spd(gen, 5, 2, 2))
+    W[3] = torch.tensor([[1.0, 2.0], [2.0, 1.0]], dtype=f64)  # positive diagonal, eigenvalue -1
+    with pytest.raises(GtnInputError, match="^W_pos: expected symmetric positive semi-definite"):
+        track_precisions(mu[..., :2], W, x0[:2], 0.1, 1.0)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf"), "0.1", True])
+def test_bad_time_step_refused(dt):
+    mu = torch.zeros(5, 2, dtype=f64)
+    Sigma = torch.eye(2, dtype=f64).expand(5, 2, 2)
+    with pytest.raises(GtnInputError, match="^dt: expected a finite float > 0"):
+        track_gaussians(mu, Sigma, torch.zeros(2, dtype=f64), dt, 1.0)
+    with pytest.raises(GtnInputError, match="^dt: expected a finite float > 0"):
+        double_integrator(2, dt)
+
+
+def test_bad_weights_refused():
+    mu = torch.zeros(5, 2, dtype=f64)
+    Sigma = torch.eye(2, dtype=f64).expand(5, 2, 2)
+    x0 = torch.zeros(2, dtype=f64)
+    for r in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(GtnInputError, match="^r: expected a finite float > 0"):
+            track_gaussians(mu, Sigma, x0, 0.1, r)
+    for vw in (-0.1, float("nan")):
+        with pytest.raises(GtnInputError, match="^vel_weight: expected a finite float >= 0"):
+            track_gaussians(mu, Sigma, x0, 0.1, 1.0, vel_weight=vw)
+    with pytest.raises(GtnInputError, match=r"^Sigma_pos: expected shape \(\.\.\., 5, 2, 2\)"):
+        track_gaussians(mu, Sigma[:, :1], x0, 0.1, 1.0)
+
+
+# ---------------------------------------------------------------------------- velocity targets
+@pytest.mark.parametrize("backend", ["auto", "torch", "numpy"])
+def test_full_state_targets_match_least_squares(backend):
+    """Gaussians over [position, velocity] (cross-covariances included) against the dense KKT solution."""
+    gen = torch.Generator().manual_seed(31)
+    d, T, dt, r, vw = 2, 8, 0.05, 1e-2, 0.2
+    mu = torch.randn(2, T, 2 * d, generator=gen, dtype=f64)
+    Sigma = _spd(gen, 2, T, 2 * d, 2 * d, eps=0.05)
+    x0 = torch.randn(2, 2 * d, generator=gen, dtype=f64)
+    sol = track_gaussians(mu, Sigma, x0, dt, r, vel_weight=vw, backend=backend, full_state=True)
+    sol_w = track_precisions(mu, torch.linalg.inv(Sigma), x0, dt, r, vel_weight=vw, full_state=True)
+    A, B = double_integrator(d, dt)
+    for b in range(2):
+        # cost (x - mu)^T Sigma^-1 (x - mu) + vw |v|^2 = (x - mu_eff)^T Q (x - mu_eff) + const
+        W = torch.linalg.inv(Sigma[b])
+        Q = W.clone()
+        Q[:, d:, d:] += vw * torch.eye(d, dtype=f64)
+        mu_eff = torch.linalg.solve(Q, (W @ mu[b].unsqueeze(-1))).squeeze(-1)
+        x_ref, u_ref = least_squares(A, B, Q, mu_eff, r * torch.eye(d, dtype=f64), x0[b])
+        np.testing.assert_allclose(sol.x[b].numpy(), x_ref, atol=1e-9)
+        np.testing.assert_allclose(sol.u[b].numpy(), u_ref, atol=1e-8 * max(1.0, np.abs(u_ref).max()))
+        np.testing.assert_allclose(sol_w.x[b].numpy(), x_ref, atol=1e-9)
+    # a velocity target changes the answer (it is not ignored)
+    mu2 = mu.clone()
+    mu2[..., d:] += 1.0
+    moved = track_gaussians(mu2, Sigma, x0, dt, r, vel_weight=vw, full_state=True)
+    assert float((moved.x - sol.x).abs().max()) > 1e-3
+    with pytest.raises(GtnInputError, match=r"^x0: expected shape \(\.\.\., 4\)"):
+        track_gaussians(mu, Sigma, x0[:, :d], dt, r, full_state=True)
+
+
+def test_full_state_gradcheck():
+    gen = torch.Generator().manual_seed(6)
+    mu = torch.randn(4, 4, generator=gen, dtype=f64).requires_grad_()
+    L = torch.randn(4, 4, 4, generator=gen, dtype=f64).requires_grad_()
+    x0 = torch.randn(4, generator=gen, dtype=f64)
+
+    def f(mu, L):
+        Sigma = L @ L.transpose(-1, -2) + 0.1 * torch.eye(4, dtype=f64)
+        return track_gaussians(mu, Sigma, x0, 0.1, 0.1, full_state=True).x
+
+    assert torch.autograd.gradcheck(f, (mu, L), eps=1e-6, atol=1e-7)
+
+
+# ---------------------------------------------------------------------------- the nn.Module
+def test_lqr_tracker_module():
+    from gtn_torch.control import LqrTracker
+
+    gen = torch.Generator().manual_seed(9)
+    mu, Sigma, x0 = _gaussian_problem(gen, (3,), 7, 2)
+    trk = LqrTracker(dt=0.05, r=1e-2, vel_weight=0.1)
+    assert isinstance(trk, torch.nn.Module)
+    ref = track_gaussians(mu, Sigma, x0, 0.05, 1e-2, vel_weight=0.1)
+    _assert_same_solution(trk(mu, Sigma, x0), ref, 1e-12)
+    _assert_same_solution(trk(mu, x0=x0, precision=torch.linalg.inv(Sigma)), ref, 1e-9)
+    other = LqrTracker()
+    other.load_state_dict(trk.state_dict())
+    assert other.dt == pytest.approx(0.05) and other.r == pytest.approx(1e-2)
+    _assert_same_solution(other(mu, Sigma, x0), ref, 1e-12)
+    assert set(trk.state_dict()) == {"log_dt", "log_r", "vel_weight"}
+    with pytest.raises(GtnInputError, match="^dt: expected a finite float > 0"):
+        LqrTracker(dt=0.0)
+    with pytest.raises(GtnInputError, match="exactly one of Sigma"):
+        trk(mu, Sigma, x0, precision=Sigma)
+
+
+def test_controller_config_instantiates():
+    from pathlib import Path
+
+    import yaml
+    from hydra.utils import instantiate
+
+    from gtn_torch.control import LqrTracker
+
+    cfg = yaml.safe_load((Path(__file__).parents[1] / "configs/controller/lqr.yaml").read_text())
+    trk = instantiate(cfg)
+    assert isinstance(trk, LqrTracker) and trk.dt == pytest.approx(cfg["dt"]) and trk.r == pytest.approx(cfg["r"])
+
+
+def test_old_import_paths():
+    import gtn_torch.control as c
+    import gtn_torch.control.lqr as old
+
+    for name in ("lqr_track", "track_gaussians", "track_precisions", "double_integrator", "LqrSolution"):
+        assert getattr(c, name) is getattr(old, name)
