@@ -1,11 +1,18 @@
-"""Benchmark: batched LQR tracking (``track_precisions`` / ``track_gaussians``) vs a per-problem numpy loop.
+"""Benchmark: batched LQR tracking (``track_precisions`` / ``track_gaussians``) against three references.
 
 Run: ``python benchmarks/lqr.py [--threads 1] [--repeats 5] [--quick]``. Prints a table and, as its last
-line, a JSON object with ``lqr_1_ms``, ``lqr_1024_ms``, ``numpy_per_problem_ms``, ``lqr_speedup_vs_numpy``
-(and per-backend figures). The numpy reference is the straightforward per-problem Riccati loop given the
-precisions ``Q_t``, so the like-for-like torch figure is ``track_precisions`` (``lqr_*_ms``);
+line, a JSON object with ``lqr_1_ms``, ``lqr_1024_ms``, ``numpy_per_problem_ms``, ``lqr_speedup_vs_numpy``,
+``batched_numpy_1024_ms``, ``naive_torch_1024_ms``, ``lqr_speedup_vs_batched_numpy`` (``_64_`` with ``--quick``).
+References, all given the precisions ``Q_t`` (so the like-for-like figure is ``track_precisions``):
+
+* the per-problem numpy Riccati loop (``numpy_riccati``), timed on a subset and scaled by the batch;
+* a batched numpy Riccati vectorised over the batch (``numpy_riccati_batched``: stacked matmuls and
+  ``np.linalg.solve`` per step), the strongest simple numpy form;
+* a naive batched torch Riccati (``torch_riccati_naive``: the textbook recursion with ``torch.linalg.solve``).
+
+Each reference's trajectory is compared with ``track_precisions`` in the same run (``max |dx|`` column).
 ``track_gaussians`` additionally inverts ``batch x T`` covariances (``gaussians_*_ms``).
-The timing functions are importable (``make_problem``, ``time_lqr``, ``time_numpy_per_problem``, ``run_table``).
+``lqr_benchmark(quick)`` returns the JSON dict (for ``benchmarks/skill_model.py``).
 """
 
 from __future__ import annotations
@@ -88,6 +95,87 @@ def numpy_riccati(A, B, Q, mu, R, x0):
     return x
 
 
+def numpy_riccati_batched(A, B, Q, mu, R, x0):
+    """The recursion of :func:`numpy_riccati` vectorised over the batch: Q (N, T, n, n), mu (N, T, n), x0 (N, n)."""
+    N, T, n = mu.shape
+    P = Q[:, -1].copy()
+    s = (Q[:, -1] @ mu[:, -1, :, None])[..., 0]
+    Bt = B.T
+    Ks, ks = [None] * (T - 1), [None] * (T - 1)
+    for t in range(T - 2, -1, -1):
+        BtP = Bt @ P  # (N, m, n)
+        Huu = R + BtP @ B
+        sol = np.linalg.solve(Huu, np.concatenate([BtP @ A, (Bt @ s[..., None])], -1))
+        K, k = sol[..., :n], sol[..., n]
+        Ks[t], ks[t] = K, k
+        Acl = A - B @ K  # (N, n, n)
+        P = Q[:, t] + A.T @ P @ Acl
+        P = 0.5 * (P + P.swapaxes(-1, -2))
+        s = (Q[:, t] @ mu[:, t, :, None])[..., 0] + (Acl.swapaxes(-1, -2) @ s[..., None])[..., 0]
+    x = np.empty((N, T, n))
+    x[:, 0] = x0
+    for t in range(T - 1):
+        u = ks[t] - (Ks[t] @ x[:, t, :, None])[..., 0]
+        x[:, t + 1] = x[:, t] @ A.T + u @ Bt
+    return x
+
+
+def torch_riccati_naive(A, B, Q, mu, R, x0):
+    """The same recursion in batched torch ops (``torch.linalg.solve``; no structure exploited)."""
+    N, T, n = mu.shape
+    P = Q[:, -1].clone()
+    s = (Q[:, -1] @ mu[:, -1, :, None])[..., 0]
+    Bt = B.T
+    Ks, ks = [None] * (T - 1), [None] * (T - 1)
+    for t in range(T - 2, -1, -1):
+        BtP = Bt @ P
+        Huu = R + BtP @ B
+        sol = torch.linalg.solve(Huu, torch.cat([BtP @ A, (Bt @ s[..., None])], -1))
+        K, k = sol[..., :n], sol[..., n]
+        Ks[t], ks[t] = K, k
+        Acl = A - B @ K
+        P = Q[:, t] + A.T @ P @ Acl
+        P = 0.5 * (P + P.transpose(-1, -2))
+        s = (Q[:, t] @ mu[:, t, :, None])[..., 0] + (Acl.transpose(-1, -2) @ s[..., None])[..., 0]
+    xs = [x0]
+    for t in range(T - 1):
+        u = ks[t] - (Ks[t] @ xs[-1][..., None])[..., 0]
+        xs.append(xs[-1] @ A.T + u @ Bt)
+    return torch.stack(xs, 1)
+
+
+def _reference_inputs(batch: int, T: int = T_DEFAULT, d: int = D_DEFAULT):
+    """Full-state inputs (A, B, Q (batch, T, 2d, 2d), mu (batch, T, 2d), R, x0) as torch float64."""
+    mu, Sigma, x0 = make_problem(batch, T, d)
+    A, B = double_integrator(d, DT)
+    n = 2 * d
+    Q = torch.zeros(batch, T, n, n, dtype=torch.float64)
+    Q[..., :d, :d] = torch.linalg.inv(Sigma)
+    Q = 0.5 * (Q + Q.transpose(-1, -2))
+    mu_full = torch.cat([mu, torch.zeros_like(mu)], -1)
+    return A, B, Q, mu_full, R_WEIGHT * torch.eye(d, dtype=torch.float64), x0
+
+
+def time_batched_references(batch: int, repeats: int = 3) -> dict:
+    """Median ms of the batched numpy and naive torch Riccati on ``batch`` problems, and their max
+    deviation from ``track_precisions`` on the same problems (a reference that disagrees is not one)."""
+    A, B, Q, mu, R, x0 = _reference_inputs(batch)
+    d = D_DEFAULT
+    with torch.inference_mode():
+        ours = track_precisions(mu[..., :d], Q[..., :d, :d], x0, DT, R_WEIGHT).x
+        xt = torch_riccati_naive(A, B, Q, mu, R, x0)
+        t_torch = _median_ms(lambda: torch_riccati_naive(A, B, Q, mu, R, x0), repeats)
+    An, Bn, Qn, mun, Rn, x0n = (v.numpy() for v in (A, B, Q, mu, R, x0))
+    xn = numpy_riccati_batched(An, Bn, Qn, mun, Rn, x0n)
+    t_np = _median_ms(lambda: numpy_riccati_batched(An, Bn, Qn, mun, Rn, x0n), repeats)
+    return {
+        "batched_numpy_ms": t_np,
+        "naive_torch_ms": t_torch,
+        "batched_numpy_dx": float(np.abs(xn - ours.numpy()).max()),
+        "naive_torch_dx": float((xt - ours).abs().max()),
+    }
+
+
 def time_numpy_per_problem(n_problems: int, T: int = T_DEFAULT, d: int = D_DEFAULT, repeats: int = 3) -> float:
     """Median over repeats of the mean time per problem [ms] of the numpy loop on ``n_problems``."""
     mu, Sigma, x0 = make_problem(n_problems, T, d)
@@ -132,30 +220,52 @@ def run_table(batches=BATCHES, repeats: int = 5, numpy_subset: int = 16, backend
     return rows, np_per
 
 
+def lqr_benchmark(quick: bool = False, repeats: int = 5, threads: int | None = None, all_backends: bool = False):
+    """Run the table and the batched references; returns the JSON dict (keys named by the largest batch).
+
+    ``quick``: batch sizes up to 64 and 2 repeats. ``threads``: ``torch.set_num_threads`` (unchanged if None).
+    """
+    if threads is not None:
+        torch.set_num_threads(threads)
+    batches = tuple(b for b in BATCHES if b <= 64) if quick else BATCHES
+    repeats = 2 if quick else repeats
+    backends = ("auto", "torch", "numpy") if all_backends else ("auto",)
+    nth = torch.get_num_threads()
+    print(f"T={T_DEFAULT}, state n={2 * D_DEFAULT}, control m={D_DEFAULT}, float64, torch threads={nth}")
+    print("prec = track_precisions (Riccati + roll-out, like the numpy loop); gaussians = track_gaussians")
+    rows, np_per = run_table(batches, repeats, 8 if quick else 16, backends)
+    big = max(batches)
+    ref = time_batched_references(big, repeats=max(1, repeats // 2 + 1))
+    ours = rows[big]["prec[auto]"]
+    print(f"\nbatch {big}: {'method':<34} | {'ms':>9} | {'ours faster':>11} | {'max |dx| vs ours':>16}")
+    print(f"{'':>9}  {'track_precisions (ours)':<34} | {ours:>9.1f} | {1.0:>10.1f}x | {'-':>16}")
+    for name, key in (("batched numpy Riccati", "batched_numpy"), ("naive batched torch Riccati", "naive_torch")):
+        ms = ref[f"{key}_ms"]
+        print(f"{'':>9}  {name:<34} | {ms:>9.1f} | {ms / ours:>10.1f}x | {ref[f'{key}_dx']:>16.2e}")
+    loop = np_per * big
+    print(f"{'':>9}  {'per-problem numpy loop (scaled)':<34} | {loop:>9.1f} | {loop / ours:>10.1f}x | {'-':>16}")
+    return {
+        "lqr_1_ms": round(rows[1]["prec[auto]"], 3),
+        f"lqr_{big}_ms": round(ours, 3),
+        f"gaussians_{big}_ms": round(rows[big]["gaussians"], 3),
+        "numpy_per_problem_ms": round(np_per, 4),
+        "lqr_speedup_vs_numpy": round(np_per * big / ours, 2),
+        f"batched_numpy_{big}_ms": round(ref["batched_numpy_ms"], 3),
+        f"naive_torch_{big}_ms": round(ref["naive_torch_ms"], 3),
+        "lqr_speedup_vs_batched_numpy": round(ref["batched_numpy_ms"] / ours, 2),
+        "lqr_speedup_vs_naive_torch": round(ref["naive_torch_ms"] / ours, 2),
+        "threads": torch.get_num_threads(),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--numpy-subset", type=int, default=16, help="problems timed for the numpy loop")
     parser.add_argument("--quick", action="store_true", help="batch sizes up to 64, 2 repeats")
     parser.add_argument("--all-backends", action="store_true", help="also time the forced torch/numpy paths")
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    batches = tuple(b for b in BATCHES if b <= 64) if args.quick else BATCHES
-    repeats = 2 if args.quick else args.repeats
-    backends = ("auto", "torch", "numpy") if args.all_backends else ("auto",)
-    print(f"T={T_DEFAULT}, state n={2 * D_DEFAULT}, control m={D_DEFAULT}, float64, torch threads={args.threads}")
-    print("prec = track_precisions (Riccati + roll-out, like the numpy loop); gaussians = track_gaussians")
-    rows, np_per = run_table(batches, repeats, args.numpy_subset, backends)
-    big = max(batches)
-    out = {
-        "lqr_1_ms": round(rows[1]["prec[auto]"], 3),
-        f"lqr_{big}_ms": round(rows[big]["prec[auto]"], 3),
-        f"gaussians_{big}_ms": round(rows[big]["gaussians"], 3),
-        "numpy_per_problem_ms": round(np_per, 4),
-        "lqr_speedup_vs_numpy": round(np_per * big / rows[big]["prec[auto]"], 2),
-        "threads": args.threads,
-    }
+    out = lqr_benchmark(args.quick, args.repeats, args.threads, args.all_backends)
     print(json.dumps(out))
 
 
