@@ -443,3 +443,16 @@ def test_old_import_paths():
 
     for name in ("lqr_track", "track_gaussians", "track_precisions", "double_integrator", "LqrSolution"):
         assert getattr(c, name) is getattr(old, name)
+
+
+@pytest.mark.parametrize("k", [1, 2, 6, 7])
+def test_vectorised_cholesky_check_matches_lapack(k):
+    from gtn_torch.control.riccati import cholesky_fails
+
+    gen = torch.Generator().manual_seed(k)
+    M = torch.randn(3000, k, k, generator=gen, dtype=f64)
+    M = M + M.transpose(-1, -2) + 0.8 * k * torch.eye(k, dtype=f64)  # about half of them indefinite
+    ref = torch.linalg.cholesky_ex(M)[1] != 0
+    assert 100 < int(ref.sum()) < 2900
+    assert torch.equal(cholesky_fails(M), ref)
+    assert torch.equal(cholesky_fails(M.reshape(30, 100, k, k)), ref.reshape(30, 100))

@@ -30,6 +30,8 @@ __all__ = ["LqrSolution", "lqr_track"]
 # Relative tolerance of the symmetry / semi-definiteness checks (scaled by the largest |entry|):
 # matrices built as M M^T or inverted by Cholesky are symmetric to ~1e-15 relative.
 SYM_RTOL = 1e-9
+# Matrices validated per chunk by :func:`check_symmetric`.
+CHECK_CHUNK = 4096
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,37 +90,62 @@ def check_positive_scalar(name: str, value, allow_zero: bool = False) -> float:
     return value
 
 
+def cholesky_fails(M: torch.Tensor, shift: float = 0.0) -> torch.Tensor:
+    """``(...,)`` bool: where the Cholesky factorisation of ``M + shift I`` (``M (..., k, k)``) breaks down.
+
+    Column-oriented Cholesky with the batch as the last, contiguous axis: ``k`` steps of elementwise ops
+    over all matrices at once instead of one LAPACK call per matrix (~0.2 us each, which dominates for
+    the ``batch x T`` small weights of a tracking problem). Only the lower triangle of ``M`` is read.
+    """
+    k = M.shape[-1]
+    flat = M.reshape(-1, k, k)
+    Mt = flat.permute(1, 2, 0).contiguous()  # (k, k, K)
+    L = torch.zeros_like(Mt)
+    ok = torch.ones(flat.shape[0], dtype=torch.bool, device=M.device)
+    for j in range(k):
+        col = Mt[j:, j] - (L[j:, :j] * L[j, :j]).sum(1) if j else Mt[j:, j].clone()  # (k - j, K)
+        col[0] += shift
+        ok &= col[0] > 0
+        L[j:, j] = col / col[0].clamp_min(torch.finfo(M.dtype).tiny).sqrt()
+    return (~ok).reshape(M.shape[:-2])
+
+
 @torch.no_grad()
 def check_symmetric(name: str, M: torch.Tensor, *, definite: str | None = None) -> None:
     """Refuse a batch of square matrices ``M (..., k, k)`` that is not symmetric, or (``definite="semi"``)
     not positive semi-definite, or (``definite="strict"``) not positive definite, naming ``name``.
 
-    Tolerances are relative to the largest entry (``SYM_RTOL``), so PSD matrices assembled in floating
+    Tolerances are relative to the largest entry of each chunk of ``CHECK_CHUNK`` matrices (``SYM_RTOL``),
+    so PSD matrices assembled in floating
     point (``L L^T``, a Cholesky inverse) pass and a matrix with a clearly negative eigenvalue fails.
     """
     if M.numel() == 0:
         return
-    scale = float(M.abs().max())
-    tol = SYM_RTOL * max(scale, 1e-300)
-    if float((M - M.transpose(-1, -2)).abs().max()) > tol:
-        raise GtnInputError(f"{name}: expected symmetric matrices, got an asymmetric one (max |M - M^T| > {tol:.3g})")
-    if definite is None:
-        return
-    if definite == "strict":
-        _, info = torch.linalg.cholesky_ex(M)
-        if bool((info != 0).any()):
-            raise GtnInputError(f"{name}: expected symmetric positive definite matrices, got a non-PD one")
-        return
-    # Semi-definite: a Cholesky of M + tol I succeeds for PSD M; only the failures need eigenvalues.
-    eye = torch.eye(M.shape[-1], dtype=M.dtype, device=M.device)
+    if definite not in (None, "semi", "strict"):
+        raise ValueError(f"definite: expected None, 'semi' or 'strict', got {definite!r}")
     flat = M.reshape(-1, *M.shape[-2:])
-    _, info = torch.linalg.cholesky_ex(flat + tol * eye)
-    bad = info != 0
-    if bool(bad.any()):
-        lam = torch.linalg.eigvalsh(flat[bad]).min()
-        if float(lam) < -tol:
+    # Chunks keep the temporaries in cache (a whole batch x T stack of weights is tens of MB).
+    for i0 in range(0, flat.shape[0], CHECK_CHUNK):
+        part = flat[i0 : i0 + CHECK_CHUNK]
+        tol = SYM_RTOL * max(float(part.abs().amax()), 1e-300)
+        if float((part - part.transpose(-1, -2)).abs().amax()) > tol:
             raise GtnInputError(
-                f"{name}: expected symmetric positive semi-definite matrices, got one with eigenvalue {float(lam):.3g}"
+                f"{name}: expected symmetric matrices, got an asymmetric one (max |M - M^T| > {tol:.3g})"
+            )
+        if definite is None:
+            continue
+        # Semi-definite: a Cholesky of M + tol I succeeds for PSD M; only the failures need eigenvalues.
+        bad = cholesky_fails(part, 0.0 if definite == "strict" else tol)
+        if not bool(bad.any()):
+            continue
+        lam = float(torch.linalg.eigvalsh(part[bad]).min())
+        if definite == "strict":
+            raise GtnInputError(
+                f"{name}: expected symmetric positive definite matrices, got one with eigenvalue {lam:.3g}"
+            )
+        if lam < -tol:
+            raise GtnInputError(
+                f"{name}: expected symmetric positive semi-definite matrices, got one with eigenvalue {lam:.3g}"
             )
 
 
