@@ -7,9 +7,11 @@ from gtn_torch.geometry.pose import (
     pose_apply,
     pose_compose,
     pose_identity,
+    pose_in_frame,
     pose_inverse,
     pose_to_matrix,
     relative_pose,
+    relative_pose_canonical,
     validate_pose,
 )
 from gtn_torch.geometry.quaternion import (
@@ -31,6 +33,7 @@ from gtn_torch.geometry.quaternion import (
     so3_right_jacobian,
     so3_right_jacobian_inv,
 )
+from gtn_torch.geometry.se3 import SE3
 
 __all__ = [
     "Frames",
@@ -43,10 +46,13 @@ __all__ = [
     "pose_apply",
     "pose_compose",
     "pose_identity",
+    "pose_in_frame",
     "pose_inverse",
     "pose_to_matrix",
     "relative_pose",
+    "relative_pose_canonical",
     "validate_pose",
+    "SE3",
     "matrix_to_quat",
     "quat_angle",
     "quat_apply",

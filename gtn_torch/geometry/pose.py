@@ -3,22 +3,17 @@
 A pose ``a`` maps points from its own frame to the parent frame: ``x_parent = R(q_a) x + p_a``.
 Composition ``a ∘ b`` is "b expressed in a, then a in the parent"; quaternion signs are not
 standardised by these functions (they stay continuous along trajectories).
+
+These free functions are thin wrappers over :mod:`gtn_torch.geometry.se3` (the one implementation;
+:class:`~gtn_torch.geometry.se3.SE3` is the typed form with frame-carrying names).
 """
 
 from __future__ import annotations
 
 import torch
 
-from gtn_torch.errors import GtnInputError
-from gtn_torch.geometry.quaternion import (
-    UNIT_TOL,
-    matrix_to_quat,
-    quat_apply,
-    quat_conjugate,
-    quat_multiply,
-    quat_normalize,
-    quat_to_matrix,
-)
+from gtn_torch.geometry import se3
+from gtn_torch.geometry.quaternion import UNIT_TOL, quat_canonical
 
 __all__ = [
     "validate_pose",
@@ -26,6 +21,8 @@ __all__ = [
     "pose_compose",
     "pose_inverse",
     "relative_pose",
+    "pose_in_frame",
+    "relative_pose_canonical",
     "pose_apply",
     "pose_to_matrix",
     "matrix_to_pose",
@@ -36,57 +33,55 @@ def validate_pose(pose, name: str = "pose", tol: float = UNIT_TOL) -> torch.Tens
     """Check shape (..., 7), finiteness and a unit quaternion; returns a float64 copy with the
     quaternion renormalised.
     """
-    pose = torch.as_tensor(pose, dtype=torch.float64)
-    if pose.ndim == 0 or pose.shape[-1] != 7:
-        raise GtnInputError(
-            f"{name}: expected poses of shape (..., 7) [x, y, z, qw, qx, qy, qz], got {tuple(pose.shape)}"
-        )
-    if not torch.isfinite(pose).all():
-        raise GtnInputError(f"{name}: poses have non-finite entries")
-    q = quat_normalize(pose[..., 3:], name=f"{name} (quaternion part)", tol=tol)
-    return torch.cat([pose[..., :3], q], -1)
+    return se3.SE3.from_xyz_wxyz(torch.as_tensor(pose, dtype=torch.float64), name=name, tol=tol).xyz_wxyz
 
 
 def pose_identity(*batch: int, dtype=torch.float64, device=None) -> torch.Tensor:
     """Identity pose(s) of shape (*batch, 7)."""
-    p = torch.zeros(*batch, 7, dtype=dtype, device=device)
-    p[..., 3] = 1.0
-    return p
+    return se3.SE3.identity(*batch, dtype=dtype, device=device).xyz_wxyz
 
 
 def pose_compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """``a ∘ b`` = [p_a + R(q_a) p_b, q_a ⊗ q_b]; a, b: (..., 7) broadcastable -> (..., 7)."""
-    pos = a[..., :3] + quat_apply(a[..., 3:], b[..., :3])
-    return torch.cat([pos, quat_multiply(a[..., 3:], b[..., 3:])], -1)
+    return se3.compose(a, b)
 
 
 def pose_inverse(a: torch.Tensor) -> torch.Tensor:
     """``a^-1`` = [-R(q_a)^T p_a, q_a^*]; a: (..., 7) -> (..., 7)."""
-    qi = quat_conjugate(a[..., 3:])
-    return torch.cat([-quat_apply(qi, a[..., :3]), qi], -1)
+    return se3.inverse(a)
+
+
+def pose_in_frame(T_world_frame: torch.Tensor, T_world_pose: torch.Tensor) -> torch.Tensor:
+    """``T_world_frame^-1 ∘ T_world_pose``: a world pose expressed in another frame; (..., 7) -> (..., 7)."""
+    return se3.pose_in_frame(T_world_frame, T_world_pose)
 
 
 def relative_pose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``a^-1 ∘ b``: pose ``b`` expressed in frame ``a``; a, b: (..., 7) -> (..., 7)."""
-    return pose_compose(pose_inverse(a), b)
+    """``a^-1 ∘ b``: pose ``b`` expressed in frame ``a`` (the historical name of :func:`pose_in_frame`)."""
+    return se3.pose_in_frame(a, b)
+
+
+def relative_pose_canonical(T_world_i: torch.Tensor, T_world_j: torch.Tensor) -> torch.Tensor:
+    """:func:`pose_in_frame` with the quaternion standardised to ``w >= 0``: the relative-transform
+    feature ``[R_i^T (p_j - p_i), q_i^* ⊗ q_j]`` of ``gtn_torch.features.relative_pose(..., "quat")``
+    (which also normalises its quaternion inputs); (..., 7) -> (..., 7).
+    """
+    out = se3.pose_in_frame(T_world_i, T_world_j)
+    return torch.cat([out[..., :3], quat_canonical(out[..., 3:])], -1)
 
 
 def pose_apply(pose: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     """Map points from the pose's frame to its parent: ``R p + t``; pose: (..., 7), points: (...,
     3) -> (..., 3).
     """
-    return pose[..., :3] + quat_apply(pose[..., 3:], points)
+    return se3.apply(pose, points)
 
 
 def pose_to_matrix(pose: torch.Tensor) -> torch.Tensor:
     """Homogeneous matrices; pose: (..., 7) -> (..., 4, 4)."""
-    T = torch.zeros(pose.shape[:-1] + (4, 4), dtype=pose.dtype, device=pose.device)
-    T[..., :3, :3] = quat_to_matrix(pose[..., 3:])
-    T[..., :3, 3] = pose[..., :3]
-    T[..., 3, 3] = 1.0
-    return T
+    return se3.SE3(pose).as_matrix()
 
 
 def matrix_to_pose(T: torch.Tensor) -> torch.Tensor:
     """Poses (quaternion with w >= 0); T: (..., 4, 4) -> (..., 7)."""
-    return torch.cat([T[..., :3, 3], matrix_to_quat(T[..., :3, :3])], -1)
+    return se3.SE3.from_matrix(T).xyz_wxyz
