@@ -239,7 +239,11 @@ def lqr_benchmark(quick: bool = False, repeats: int = 5, threads: int | None = N
     ours = rows[big]["prec[auto]"]
     print(f"\nbatch {big}: {'method':<34} | {'ms':>9} | {'ours faster':>11} | {'max |dx| vs ours':>16}")
     print(f"{'':>9}  {'track_precisions (ours)':<34} | {ours:>9.1f} | {1.0:>10.1f}x | {'-':>16}")
-    for name, key in (("batched numpy Riccati", "batched_numpy"), ("naive batched torch Riccati", "naive_torch")):
+    refs = (
+        ("batched numpy Riccati", "batched_numpy"),
+        ("naive batched torch Riccati", "naive_torch"),
+    )
+    for name, key in refs:
         ms = ref[f"{key}_ms"]
         print(f"{'':>9}  {name:<34} | {ms:>9.1f} | {ms / ours:>10.1f}x | {ref[f'{key}_dx']:>16.2e}")
     loop = np_per * big

@@ -64,7 +64,8 @@ def _choose_backend(backend: str, nb: int, tensors) -> str:
     if backend == "auto":
         if needs_grad:
             return "autograd"
-        return "numpy" if nb <= NUMPY_MAX_BATCH else "torch"
+        on_cpu = all(t.device.type == "cpu" for t in tensors)  # numpy would move accelerator data to the host
+        return "numpy" if nb <= NUMPY_MAX_BATCH and on_cpu else "torch"
     if needs_grad and backend != "autograd":
         raise GtnInputError(
             f"backend: {backend!r} is not differentiable but an input requires grad; use 'autograd' or 'auto'"
@@ -138,7 +139,7 @@ def track_gaussians(
         r: control weight (finite, > 0).
         vel_weight: optional small weight on velocity (finite, >= 0).
         backend: ``"auto"`` (default): ``"autograd"`` when grad is enabled and an input requires grad,
-            else ``"numpy"`` for at most ``NUMPY_MAX_BATCH`` problems, else ``"torch"``.
+            else ``"numpy"`` for at most ``NUMPY_MAX_BATCH`` problems on the CPU, else ``"torch"``.
             ``"autograd"``: differentiable torch recursion; ``"torch"``: no-grad in-place batched
             recursion (fastest for large batches); ``"numpy"``: no-grad per-problem numpy/LAPACK loop
             (fastest for a few problems). All three agree to rounding (tested to 1e-9).
@@ -242,7 +243,7 @@ def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight) -> LqrSolution:
     if path == "autograd":
         X, U, K, k = _riccati_double_integrator(Wf, muf, x0f, dt, r, vel_weight)
     elif path == "torch":
-        X, U, K, k = _riccati_di_batch_last(Wf, muf, x0f, dt, r, vel_weight)
+        X, U, K, k = _riccati_di_inplace(Wf, muf, x0f, dt, r, vel_weight)
     else:
         X, U, K, k = _riccati_di_numpy(Wf, muf, x0f, dt, r, vel_weight)
     return LqrSolution(
@@ -314,79 +315,91 @@ def _riccati_double_integrator(W, mu, x0, dt, r, vel_weight):
     return torch.stack(xs, dim=1), torch.stack(us, dim=1), Kx, kff
 
 
+# Batch chunk of the in-place path: per step it touches ~4 buffers of (chunk, 2d, 2d+1) doubles, which
+# should stay in the core's L2 cache; 1024 problems in one chunk ran ~1.5x slower than 4 chunks of 256.
+TORCH_CHUNK = 256
+
+
 @torch.no_grad()
-def _riccati_di_batch_last(W, mu, x0, dt, r, vel_weight):
-    """No-grad batched form of :func:`_riccati_double_integrator` with the batch as the last, contiguous axis.
+def _riccati_di_inplace(W, mu, x0, dt, r, vel_weight, chunk: int | None = None):
+    """No-grad batched form of :func:`_riccati_double_integrator`: preallocated buffers, in-place ops.
 
-    Every per-step quantity is ``(rows, cols, N)``, so the ``d x d`` factorisation is unrolled into
-    elementwise ops over the whole batch (no per-matrix LAPACK call, which costs ~0.2 us per 6x6 matrix).
-    Scaled inputs ``B' = B / dt = [dt/2 I; I]`` make ``G' = B'^T [P | s]`` one add and ``Huu' = Huu / dt^2``.
-    One step factors ``[Huu' | G']`` in place by ``d`` pivots of a right-looking Cholesky, which leaves the
-    rows of ``[L^T | Y]`` with ``Y = L^-1 G'``; the Schur complement ``[P | s] - Y^T Y`` is ``d`` rank-1
-    updates (symmetric by construction, so no re-symmetrisation), then ``A^T (.) A~`` is two block adds; the
-    gains ``K = L^-T Y / dt`` come from ``d`` back-substitution rows. Outputs are views of batch-last buffers.
+    Scaled inputs ``B' = B / dt = [dt/2 I; I]`` make ``G' = B'^T [P | s]`` one add; ``Huu' = Huu / dt^2``
+    is inverted by one batched LU (``inv_ex``; the cheapest batched LAPACK call here) and symmetrised —
+    without that the rounding asymmetry of ``Gx^T Huu^-1 G`` grows ~2x per step and ruins ``P`` within
+    ~40 steps. The Schur complement is taken before the ``A`` transform:
+    ``[P | s]_t = Q~_t + A^T ([P | s] - Gx^T Huu^-1 G) A~``, so ``A`` is applied once, as two block adds.
+    Gains are written straight into one ``(T-1, N, d, 2d+1)`` buffer (no per-step lists and stacking);
+    the batch is processed in chunks of ``chunk`` (default ``TORCH_CHUNK``) problems to stay in cache.
 
-    Args / returns: as :func:`_riccati_double_integrator` (position weights only: ``W (N, T, d, d)``).
+    Args / returns: as :func:`_riccati_double_integrator` (returned K, k are views of one buffer).
     """
+    N, T, d, _ = W.shape
+    n = 2 * d
+    f64 = torch.float64
+    dev = W.device
+    chunk = TORCH_CHUNK if chunk is None else int(chunk)
+    Kb = torch.empty(T - 1, N, d, n + 1, dtype=f64, device=dev)
+    X = torch.empty(T, N, n, dtype=f64, device=dev)
+    U = torch.empty(T - 1, N, d, dtype=f64, device=dev)
+    for i0 in range(0, N, chunk):
+        i1 = min(N, i0 + chunk)
+        _inplace_chunk(W[i0:i1], mu[i0:i1], x0[i0:i1], dt, r, vel_weight, Kb[:, i0:i1], X[:, i0:i1], U[:, i0:i1])
+    return X.transpose(0, 1), U.transpose(0, 1), Kb[..., :n].transpose(0, 1), Kb[..., n].transpose(0, 1)
+
+
+def _inplace_chunk(W, mu, x0, dt, r, vel_weight, Kb, X, U):
+    """One chunk of :func:`_riccati_di_inplace`; writes gains ``Kb (T-1, N, d, 2d+1)``, ``X``, ``U``."""
     N, T, d, _ = W.shape
     n = 2 * d
     f64 = torch.float64
     dev = W.device
     a = 0.5 * dt
     rs = r / (dt * dt)
-    Wl = W.permute(1, 2, 3, 0)  # (T, d, d, N) view
-    Wmu = torch.matmul(W, mu.unsqueeze(-1)).squeeze(-1).permute(1, 2, 0)  # (T, d, N)
-    P = torch.zeros(n, n + 1, N, dtype=f64, device=dev)  # [P | s], value x^T P x - 2 s^T x
-    S = torch.empty_like(P)
-    M = torch.empty(d, d + n + 1, N, dtype=f64, device=dev)  # [Huu' | G'], factored in place
-    H, G = M[:, :d], M[:, d:]
-    Kb = torch.empty(T - 1, d, n + 1, N, dtype=f64, device=dev)  # [K | k] per step
-    pivots = torch.empty(T - 1, d, N, dtype=f64, device=dev)
+    Wt = W.transpose(0, 1)  # (T, N, d, d) views: per-step slices without a copy of the whole tensor
+    Wmut = torch.matmul(W, mu.unsqueeze(-1)).squeeze(-1).transpose(0, 1)  # (T, N, d): all steps in one call
+    P = torch.zeros(N, n, n + 1, dtype=f64, device=dev)
+    S = torch.empty(N, n, n + 1, dtype=f64, device=dev)
+    G = torch.empty(N, d, n + 1, dtype=f64, device=dev)
+    Huu = torch.empty(N, d, d, dtype=f64, device=dev)
+    bad = torch.zeros(N, dtype=torch.int32, device=dev)
 
-    def add_cost(X, t):
-        X[:d, :d].add_(Wl[t])
-        X[:d, n].add_(Wmu[t])
+    def add_cost(M, t):
+        M[:, :d, :d].add_(Wt[t])
+        M[:, :d, n].add_(Wmut[t])
         if vel_weight > 0:
-            X[d:n, d:n].diagonal(dim1=0, dim2=1).add_(vel_weight)
+            M[:, d:n, d:n].diagonal(dim1=1, dim2=2).add_(vel_weight)
 
     add_cost(P, T - 1)
     for t in range(T - 2, -1, -1):
-        torch.add(P[d:], P[:d], alpha=a, out=G)
-        torch.add(G[:, d:n], G[:, :d], alpha=a, out=H)
-        H.diagonal(dim1=0, dim2=1).add_(rs)
-        for k in range(d):
-            M[k, k].sqrt_()  # NaN for a non-PD pivot: checked once after the loop
-            M[k, k + 1 :].div_(M[k, k].clone())
-            if k + 1 < d:
-                M[k + 1 :, k + 1 :].addcmul_(M[k, k + 1 : d, None], M[k, None, k + 1 :], value=-1.0)
-        pivots[t] = M.diagonal(dim1=0, dim2=1).T
-        S.copy_(P)
-        for k in range(d):
-            S.addcmul_(G[k, :n, None], G[k, None, :], value=-1.0)
-        S[:, d:n].add_(S[:, :d], alpha=dt)  # S A~ (columns)
-        S[d:].add_(S[:d], alpha=dt)  # A^T S (rows)
+        torch.add(P[:, d:], P[:, :d], alpha=a, out=G)  # B'^T [P | s]
+        torch.add(G[:, :, d:n], G[:, :, :d], alpha=a, out=Huu)  # B'^T P B'
+        Huu.diagonal(dim1=1, dim2=2).add_(rs)
+        Hi, info = torch.linalg.inv_ex(Huu)
+        bad |= info
+        Hi = torch.add(Hi, Hi.transpose(1, 2)).mul_(0.5 / dt)  # symmetric (Huu^-1 B^T / dt scale folded in)
+        K = Kb[t]  # written in place: no per-step buffer and copy
+        torch.bmm(Hi, G, out=K)  # [Huu^-1 B^T P | Huu^-1 B^T s] in true units
+        torch.baddbmm(P, G[:, :, :n].transpose(1, 2), K, alpha=-dt, out=S)
+        S[:, :, d:n].add_(S[:, :, :d], alpha=dt)  # S A~ (columns)
+        S[:, d:].add_(S[:, :d], alpha=dt)  # A^T S (rows)
         add_cost(S, t)
-        for k in range(d - 1, -1, -1):  # K' = L^-T Y, in place in G
-            G[k].div_(M[k, k])
-            if k > 0:
-                G[:k].addcmul_(M[:k, k, None], G[k, None], value=-1.0)
-        Kt = Kb[t]
-        torch.mul(G, 1.0 / dt, out=Kt)
-        Kt[:, d:n].add_(Kt[:, :d], alpha=dt)  # K A~
+        K[:, :, d:n].add_(K[:, :, :d], alpha=dt)  # K A~
         P, S = S, P
-    if not bool((pivots > 0).all()):
-        raise GtnInputError("track_gaussians: R + B^T P B is not positive definite (is the weight PSD?)")
-    X = torch.empty(T, n, N, dtype=f64, device=dev)
-    U = torch.empty(T - 1, d, N, dtype=f64, device=dev)
-    X[0] = x0.T
+    if bool(bad.any()):
+        raise GtnInputError("track_gaussians: R + B^T P B is singular (is the weight PSD?)")
+    Kx, kff = Kb[..., :n], Kb[..., n]
     c = 0.5 * dt * dt
+    X[0] = x0
+    uu = torch.empty(N, d, 1, dtype=f64, device=dev)
     for t in range(T - 1):
-        x, xn, u = X[t], X[t + 1], U[t]
-        torch.sub(Kb[t, :, n], (Kb[t, :, :n] * x).sum(1), out=u)
-        torch.add(x[:d], x[d:], alpha=dt, out=xn[:d])
-        xn[:d].add_(u, alpha=c)
-        torch.add(x[d:], u, alpha=dt, out=xn[d:])
-    return X.permute(2, 0, 1), U.permute(2, 0, 1), Kb[:, :, :n].permute(3, 0, 1, 2), Kb[:, :, n].permute(2, 0, 1)
+        x, xn = X[t], X[t + 1]
+        torch.baddbmm(kff[t].unsqueeze(-1), Kx[t], x.unsqueeze(-1), alpha=-1.0, out=uu)
+        u = uu[..., 0]
+        U[t] = u
+        torch.add(x[:, :d], x[:, d:], alpha=dt, out=xn[:, :d])
+        xn[:, :d].add_(u, alpha=c)
+        torch.add(x[:, d:], u, alpha=dt, out=xn[:, d:])
 
 
 def _riccati_di_numpy(W, mu, x0, dt, r, vel_weight):
@@ -430,8 +443,7 @@ def _riccati_di_numpy(W, mu, x0, dt, r, vel_weight):
             if info != 0:
                 raise GtnInputError("track_gaussians: R + B^T P B is not positive definite (is the weight PSD?)")
             P = Qa[t] + At @ (P - Gx.T @ K) @ Aa
-            Kb[t] = K
-        Kb = Kb @ Aa
+            Kb = Kb @ Aa
         Kb *= 1.0 / dt
         Ks[i] = Kb
         # Closed loop in homogeneous coordinates: x~_{t+1} = F_t x~_t, F_t = A~ + B~ [-Kx | k].
@@ -447,5 +459,9 @@ def _riccati_di_numpy(W, mu, x0, dt, r, vel_weight):
             X[t + 1] = F[t] @ X[t]
         Xs[i] = X[:, :n]
         Us[i] = (BK @ X[:-1, :, None])[..., 0]
-    f = torch.from_numpy
-    return f(Xs), f(Us), f(np.ascontiguousarray(Ks[..., :n])), f(np.ascontiguousarray(Ks[..., n]))
+    dev = W.device
+
+    def f(a):
+        return torch.from_numpy(np.ascontiguousarray(a)).to(dev)
+
+    return f(Xs), f(Us), f(Ks[..., :n]), f(Ks[..., n])
