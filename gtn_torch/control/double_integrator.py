@@ -443,7 +443,8 @@ def _riccati_di_numpy(W, mu, x0, dt, r, vel_weight):
             if info != 0:
                 raise GtnInputError("track_gaussians: R + B^T P B is not positive definite (is the weight PSD?)")
             P = Qa[t] + At @ (P - Gx.T @ K) @ Aa
-            Kb = Kb @ Aa
+            Kb[t] = K
+        Kb = Kb @ Aa
         Kb *= 1.0 / dt
         Ks[i] = Kb
         # Closed loop in homogeneous coordinates: x~_{t+1} = F_t x~_t, F_t = A~ + B~ [-Kx | k].
