@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from gtn_torch.control.lqr import double_integrator, track_gaussians, track_precisions
+from gtn_torch.control.riccati import check_symmetric
 
 T_DEFAULT, D_DEFAULT, DT, R_WEIGHT = 200, 6, 0.01, 1e-4
 BATCHES = (1, 4, 16, 64, 256, 1024)
@@ -163,6 +164,8 @@ def time_batched_references(batch: int, repeats: int = 3) -> dict:
     d = D_DEFAULT
     with torch.inference_mode():
         ours = track_precisions(mu[..., :d], Q[..., :d, :d], x0, DT, R_WEIGHT).x
+        Wc = Q[..., :d, :d].contiguous()
+        t_check = _median_ms(lambda: check_symmetric("W_pos", Wc, definite="semi"), repeats)
         xt = torch_riccati_naive(A, B, Q, mu, R, x0)
         t_torch = _median_ms(lambda: torch_riccati_naive(A, B, Q, mu, R, x0), repeats)
     An, Bn, Qn, mun, Rn, x0n = (v.numpy() for v in (A, B, Q, mu, R, x0))
@@ -171,6 +174,7 @@ def time_batched_references(batch: int, repeats: int = 3) -> dict:
     return {
         "batched_numpy_ms": t_np,
         "naive_torch_ms": t_torch,
+        "input_check_ms": t_check,
         "batched_numpy_dx": float(np.abs(xn - ours.numpy()).max()),
         "naive_torch_dx": float((xt - ours).abs().max()),
     }
@@ -237,6 +241,7 @@ def lqr_benchmark(quick: bool = False, repeats: int = 5, threads: int | None = N
     big = max(batches)
     ref = time_batched_references(big, repeats=max(1, repeats // 2 + 1))
     ours = rows[big]["prec[auto]"]
+    print(f"(track_precisions includes its symmetric-PSD check of W_pos: {ref['input_check_ms']:.1f} ms of it)")
     print(f"\nbatch {big}: {'method':<34} | {'ms':>9} | {'ours faster':>11} | {'max |dx| vs ours':>16}")
     print(f"{'':>9}  {'track_precisions (ours)':<34} | {ours:>9.1f} | {1.0:>10.1f}x | {'-':>16}")
     refs = (
@@ -258,6 +263,7 @@ def lqr_benchmark(quick: bool = False, repeats: int = 5, threads: int | None = N
         f"naive_torch_{big}_ms": round(ref["naive_torch_ms"], 3),
         "lqr_speedup_vs_batched_numpy": round(ref["batched_numpy_ms"] / ours, 2),
         "lqr_speedup_vs_naive_torch": round(ref["naive_torch_ms"] / ours, 2),
+        f"lqr_{big}_input_check_ms": round(ref["input_check_ms"], 3),
         "threads": torch.get_num_threads(),
     }
 
