@@ -8,6 +8,7 @@ This module keeps the historical import path (``from gtn_torch.control.lqr impor
 from gtn_torch.control.double_integrator import (
     BACKENDS,
     NUMPY_MAX_BATCH,
+    TORCH_CHUNK,
     double_integrator,
     track_gaussians,
     track_precisions,
@@ -17,6 +18,7 @@ from gtn_torch.control.riccati import LqrSolution, lqr_track
 __all__ = [
     "BACKENDS",
     "NUMPY_MAX_BATCH",
+    "TORCH_CHUNK",
     "LqrSolution",
     "double_integrator",
     "lqr_track",
