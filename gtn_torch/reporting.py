@@ -116,9 +116,67 @@ def results_entries(groups: dict[tuple[str, str], list[dict]]) -> list[dict[str,
                 "last_block": _one(runs, "last_block"),
                 "executor": _one(runs, "executor"),
                 "metrics": metrics,
+                "calibration": calibration(runs),
             }
         )
     return entries
+
+
+def pooled_decisions(runs: Sequence[dict], kind: str) -> tuple[list[float], list[float]]:
+    """Confidence and correctness of every held-out decision of one selector kind, pooled over runs."""
+    rows = [row for r in runs for row in (r.get("test_decisions") or {}).get(kind, [])]
+    return [c for c, _ in rows], [a for _, a in rows]
+
+
+def calibration(runs: Sequence[dict], n_bins: int = 10) -> dict[str, Any]:
+    """Per selector kind (``edge``, ``branch``): decisions, ECE pooled over the runs' test phases, and
+    the reliability bins (count, mean confidence, accuracy)."""
+    from gtn_torch.selectors.calibration import reliability_bins
+
+    out: dict[str, Any] = {}
+    for kind in ("edge", "branch"):
+        confidence, correct = pooled_decisions(runs, kind)
+        if not confidence:
+            continue
+        bins = reliability_bins(confidence, correct, n_bins=n_bins)
+        out[kind] = {
+            "decisions": len(confidence),
+            "ece": _finite(bins.ece),
+            "accuracy": _finite(sum(correct) / len(correct)),
+            "bins": {
+                "count": [int(n) for n in bins.count.tolist()],
+                "confidence": [_finite(v) for v in bins.confidence.tolist()],
+                "accuracy": [_finite(v) for v in bins.accuracy.tolist()],
+            },
+        }
+    return out
+
+
+def plot_reliability(entries: Sequence[dict[str, Any]], path: Path) -> None:
+    """Reliability diagrams of the held-out decisions, one panel per (task, selector kind)."""
+    tasks = sorted({e["task"] for e in entries})
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(10, 4.2 * len(tasks)), dpi=100, squeeze=False)
+    for row, task in enumerate(tasks):
+        for col, kind in enumerate(("edge", "branch")):
+            ax = axes[row, col]
+            ax.plot([0, 1], [0, 1], color="grey", lw=0.8, ls=":")
+            for colour, e in enumerate(x for x in entries if x["task"] == task):
+                cal = e.get("calibration", {}).get(kind)
+                if not cal:
+                    continue
+                pts = [(c, a) for c, a, n in zip(cal["bins"]["confidence"], cal["bins"]["accuracy"],
+                                                  cal["bins"]["count"]) if n]
+                ax.plot([c for c, _ in pts], [a for _, a in pts], "-o", color=f"C{colour}", ms=4,
+                        label=f"{e['method'].upper()} (ECE {cal['ece']:.2f}, {cal['decisions']} decisions)")
+            ax.set_title(f"{task}: {kind} selectors, held-out decisions", fontsize=9)
+            ax.set_xlabel("confidence of the choice")
+            ax.set_ylabel("fraction correct")
+            ax.set_xlim(0, 1)
+            ax.set_ylim(0, 1.02)
+            ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def _finite(x: float) -> float | None:
@@ -258,4 +316,5 @@ def report(
     (out / "table1.md").write_text(markdown_from_results(results) + "\n")
     write_csv(results["entries"], out / "table1.csv")
     plot_fig8(groups, out / "fig8.png")
+    plot_reliability(results["entries"], out / "reliability.png")
     return results
