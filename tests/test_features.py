@@ -316,3 +316,52 @@ def test_edge_feature_current_positions_and_fold():
     torch.testing.assert_close(again(s, "attach", g), h)
     with pytest.raises(GtnInputError, match="chain_translation"):
         RelativeFrameChain(SKILLS, chain_translation="sideways")
+
+
+def _moved(state: State, obj: str, rng) -> State:
+    d = state.to_dict()
+    if obj == "ee":
+        d["ee_pose"] = rand_pose(rng)
+    else:
+        d["objects"][obj] = rand_pose(rng)
+    return State.from_dict(d)
+
+
+def _changed_blocks(blocks, a: torch.Tensor, b: torch.Tensor) -> set[str]:
+    out, i = set(), 0
+    for name, size in blocks:
+        if not torch.allclose(a[i : i + size], b[i : i + size]):
+            out.add(name)
+        i += size
+    return out
+
+
+EXTRACTOR_VARIANTS = [
+    lambda: (RelativeFrameChain(SKILLS, facts=FACTS, include_gripper=True), "attach", False),
+    lambda: (RelativeFrameChain(SKILLS, facts=FACTS, rotation="logmap", fold=True), "attach", False),
+    lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS), "attach", True),
+    lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, current_positions=True), "start", True),
+    lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, rotation="logmap", chain_translation="in_next"), "pick", True),
+    lambda: (FullState(["cap", "peg"], facts=FACTS, with_goal=True), "pick", True),
+]
+
+
+@pytest.mark.parametrize("make", EXTRACTOR_VARIANTS)
+def test_blocks_cover_the_feature_and_name_what_moves(make):
+    feat, node, needs_goal = make()
+    rng = np.random.default_rng(7)
+    s, g = rand_state(rng), rand_state(rng)
+    blocks = feat.blocks(node)
+    names = [n for n, _ in blocks]
+    assert sum(size for _, size in blocks) == feat.dim(node) and len(set(names)) == len(names)
+    x = feat(s, node, g) if needs_goal else feat(s, node)
+    # moving one object (in the current state) changes only blocks that name it
+    for obj in ("ee", "cap", "peg"):
+        s2 = _moved(s, obj, rng)
+        x2 = feat(s2, node, g) if needs_goal else feat(s2, node)
+        changed = _changed_blocks(blocks, x, x2)
+        assert all(obj in n or "gripper" in n for n in changed), (obj, changed)
+    # a fact changes only its own block(s)
+    s3 = State.from_dict({**s.to_dict(), "facts": {"standing": True, "face": "top", "weight": 0.25}})
+    x3 = feat(s3, node, g) if needs_goal else feat(s3, node)
+    assert {n.rsplit("/", 1)[-1] for n in _changed_blocks(blocks, x, x3)} == {"face"}

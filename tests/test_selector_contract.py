@@ -303,3 +303,40 @@ def test_reliability_bins_match_sklearn():
     keep = b.count > 0
     np.testing.assert_allclose(b.accuracy[keep].numpy(), frac, atol=1e-12)
     np.testing.assert_allclose(b.confidence[keep].numpy(), mean, atol=1e-12)
+
+
+# ------------------------------------------------------------------ wiring: config -> GTN -> file
+def test_bayesian_config_builds_gtn_edge_selectors_with_named_blocks(tmp_path):
+    import yaml
+
+    from gtn_torch.coordination.gtn import GeometricTaskNetwork
+    from gtn_torch.features import EdgeFeature
+    from gtn_torch.selectors.factories import bayesian_selector_factory
+    from gtn_torch.skills.spec import SkillSpec
+    from gtn_torch.state import State
+
+    cfg = yaml.safe_load(open("configs/selector/bayesian.yaml"))
+    skills = {"pick": SkillSpec("pick", ("cap",), ("a", "b")), "drop": SkillSpec("drop", ("cap", "bin"))}
+    feat = EdgeFeature.for_skills(skills, facts={"standing": "bool"})
+    gtn = GeometricTaskNetwork(feat, selector_params=cfg["edge_params"])
+    assert gtn.selector_type == "BayesianLogisticSelector" and "selector_type" not in gtn.selector_params
+    rng = np.random.default_rng(0)
+
+    def state(x):
+        return State(ee_pose=[x, 0, 0.3, 1, 0, 0, 0], objects={"cap": [x, 0.1, 0, 1, 0, 0, 0],
+                                                               "bin": [0.5, 0, 0, 1, 0, 0, 0]})
+
+    goal = state(0.5)
+    for _ in range(3):
+        gtn.add_sample("start", gtn.edge_feature("start", state(rng.uniform(-0.1, 0.1)), goal), "pick")
+    sel = gtn.selector("start")
+    assert isinstance(sel, BayesianLogisticSelector)
+    assert [n for n, _ in sel.block_layout(sel.dim)] == [n for n, _ in feat.blocks("start")]
+    assert "to_goal/cap/translation" in sel.explain(gtn.edge_feature("start", state(0.0), goal))
+    path = tmp_path / "gtn.json"
+    gtn.save(path)
+    again = GeometricTaskNetwork.load(path)
+    h = gtn.edge_feature("start", state(0.02), goal)
+    assert again.selector("start").proba_dict(h) == sel.proba_dict(h)
+    branch = bayesian_selector_factory(**{k: v for k, v in cfg["branch"].items() if not k.startswith("_")})
+    assert branch(skills["pick"]).classes == ["a", "b"] and branch(skills["pick"]).open_set is False
