@@ -112,7 +112,10 @@ class GeometricTaskNetwork:
         if node not in self.selectors:
             self.selectors[node] = sel = SELECTORS[self.selector_type](**self.selector_params)
             if hasattr(sel, "set_blocks") and hasattr(self.feature, "blocks"):
-                sel.set_blocks(self.feature.blocks(node))  # named feature blocks (ARD, explanations)
+                try:  # named feature blocks (ARD, explanations); a node the feature does not know has none
+                    sel.set_blocks(self.feature.blocks(node))
+                except GtnInputError:
+                    pass
         return self.selectors[node]
 
     # ------------------------------------------------------------- learning
