@@ -72,6 +72,16 @@ class SelectorContract:
         p = sel.predict_proba([0.0, 1.0])
         assert sel.classes == ["a", "b", "c"] and p.shape == (3,) and int(p.argmax()) == 2
 
+    def test_explain_adds_up_to_the_logit(self):
+        sel, Xq = self.fitted()
+        x = torch.tensor(Xq[0])
+        ex = sel.explain(x)
+        label = sel.predict(x)[0]
+        W = sel.W[sel.fit_classes.index(label)]
+        z = torch.cat([(x - sel.mean) / (sel.std if hasattr(sel, "std") else sel.scale), torch.ones(1).double()])
+        assert sum(ex.values()) == pytest.approx(float(W @ z), abs=1e-10)
+        assert self.make(["a"]).explain([0.0]) == {}
+
     def test_json_round_trip_is_exact(self):
         sel, Xq = self.fitted()
         again = selector_from_state(json.loads(json.dumps(sel.to_json_dict())))

@@ -195,6 +195,11 @@ class Selector(torch.nn.Module, abc.ABC):
             return {}
         return dict(zip(self.classes, self.predict_proba(x).tolist()))
 
+    def explain(self, x: Any, label: str | None = None) -> dict[str, float]:
+        """Feature block (or coordinate) -> its contribution to the decision for ``label`` (default:
+        the predicted class); empty for selectors without a linear model or without data."""
+        return {}
+
     def novelty(self, x: Any, label: str | None = None) -> float:
         """Distance of ``x`` to the nearest training feature, in per-dimension scale units.
 

@@ -98,6 +98,21 @@ class LogisticSelector(Selector):
         z = torch.cat([(x - self.mean) / self.std, torch.ones(1, dtype=torch.float64)])
         return self.W @ z
 
+    def explain(self, x: Any, label: str | None = None) -> dict[str, float]:
+        """``{"x[j]": w_j z_j, ..., "intercept": b}`` of the row of ``label`` (default: the predicted class);
+        empty while fewer than two classes have samples (no weights)."""
+        x = self._check_x(x)
+        if not self.fitted and self._y:
+            self.refit()
+        if len(self.fit_classes) < 2:
+            return {}
+        label = self.predict(x)[0] if label is None else label
+        if label not in self.fit_classes:
+            raise GtnInputError(f"explain: class {label!r} has no weights; fitted: {self.fit_classes}")
+        w = self.W[self.fit_classes.index(label)]
+        contrib = w[:-1] * (x - self.mean) / self.std
+        return {**{f"x[{j}]": float(v) for j, v in enumerate(contrib)}, "intercept": float(w[-1])}
+
     def predict_proba(self, x: Any) -> torch.Tensor:
         x = self._check_x(x)
         K = len(self.classes)
