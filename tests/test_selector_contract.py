@@ -100,6 +100,15 @@ class SelectorContract:
         for x in Xq:
             assert torch.equal(fresh.predict_proba(torch.tensor(x)), sel.predict_proba(torch.tensor(x)))
 
+    def test_state_from_a_differently_built_selector_is_refused(self):
+        sel, _ = self.fitted()
+        state = sel.to_json_dict()
+        name = next(k for k, v in state["hyperparameters"].items() if isinstance(v, float))
+        state["hyperparameters"][name] *= 2
+        with pytest.raises(ModelFormatError, match=f"hyperparameters.{name}"):
+            sel.load_json_dict(state)
+        assert type(selector_from_state(state)) is type(sel)  # built with the state's own: fine
+
     def test_dtype_and_device(self):
         sel, Xq = self.fitted()
         p = sel.predict_proba(torch.tensor(Xq[0]))

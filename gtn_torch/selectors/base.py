@@ -275,7 +275,29 @@ class Selector(torch.nn.Module, abc.ABC):
                 f"got {state.get('format_version')!r}"
             )
 
+    _adopted_hyperparameters: tuple[str, ...] = ()  # taken from a loaded state (model structure)
+
+    def _adopt_hyperparameter(self, name: str, value: Any) -> None:
+        setattr(self, name, value)
+
+    def _check_hyperparameters(self, state: Mapping) -> None:
+        """A loaded state must come from a selector built the same way (a later refit uses these)."""
+        hyper = state.get("hyperparameters", {})
+        if not isinstance(hyper, Mapping):
+            raise ModelFormatError(f"selector state 'hyperparameters': expected a mapping, got {hyper!r}")
+        mine = self.hyperparameters()
+        for name, value in hyper.items():
+            if name in self._adopted_hyperparameters:
+                self._adopt_hyperparameter(name, value)
+            elif name not in mine or mine[name] != value:
+                raise ModelFormatError(
+                    f"selector state 'hyperparameters.{name}': the state has {value!r}, this selector "
+                    f"{mine.get(name, '<no such hyperparameter>')!r} (build it with the state's, e.g. "
+                    "selector_from_state)"
+                )
+
     def _set_meta(self, state: Mapping) -> None:
+        self._check_hyperparameters(state)
         classes, y, dim = state["classes"], state["y"], state["dim"]
         if not isinstance(classes, list) or not all(isinstance(c, str) and c for c in classes):
             raise ModelFormatError(f"selector state 'classes': expected a list of non-empty str, got {classes!r}")

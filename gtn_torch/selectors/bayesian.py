@@ -148,6 +148,14 @@ class BayesianLogisticSelector(Selector):
         self.register_buffer("mean", torch.zeros(0, dtype=torch.float64))
         self.register_buffer("scale", torch.ones(0, dtype=torch.float64))
 
+    _adopted_hyperparameters = ("blocks",)  # set per node after construction (set_blocks)
+
+    def _adopt_hyperparameter(self, name: str, value: Any) -> None:
+        try:
+            self.blocks = _blocks_of(value)
+        except GtnInputError as err:
+            raise ModelFormatError(f"selector state 'hyperparameters.blocks': {err}") from None
+
     def hyperparameters(self) -> dict:
         return {
             "prior_precision": self.prior_precision,
