@@ -72,6 +72,16 @@ class SelectorContract:
         p = sel.predict_proba([0.0, 1.0])
         assert sel.classes == ["a", "b", "c"] and p.shape == (3,) and int(p.argmax()) == 2
 
+    def test_explain_adds_up_to_the_logit(self):
+        sel, Xq = self.fitted()
+        x = torch.tensor(Xq[0])
+        ex = sel.explain(x)
+        label = sel.predict(x)[0]
+        W = sel.W[sel.fit_classes.index(label)]
+        z = torch.cat([(x - sel.mean) / (sel.std if hasattr(sel, "std") else sel.scale), torch.ones(1).double()])
+        assert sum(ex.values()) == pytest.approx(float(W @ z), abs=1e-10)
+        assert self.make(["a"]).explain([0.0]) == {}
+
     def test_json_round_trip_is_exact(self):
         sel, Xq = self.fitted()
         again = selector_from_state(json.loads(json.dumps(sel.to_json_dict())))
@@ -89,6 +99,15 @@ class SelectorContract:
         assert fresh.classes == sel.classes and fresh.y == sel.y and torch.equal(fresh.X, sel.X)
         for x in Xq:
             assert torch.equal(fresh.predict_proba(torch.tensor(x)), sel.predict_proba(torch.tensor(x)))
+
+    def test_state_from_a_differently_built_selector_is_refused(self):
+        sel, _ = self.fitted()
+        state = sel.to_json_dict()
+        name = next(k for k, v in state["hyperparameters"].items() if isinstance(v, float))
+        state["hyperparameters"][name] *= 2
+        with pytest.raises(ModelFormatError, match=f"hyperparameters.{name}"):
+            sel.load_json_dict(state)
+        assert type(selector_from_state(state)) is type(sel)  # built with the state's own: fine
 
     def test_dtype_and_device(self):
         sel, Xq = self.fitted()
@@ -303,3 +322,40 @@ def test_reliability_bins_match_sklearn():
     keep = b.count > 0
     np.testing.assert_allclose(b.accuracy[keep].numpy(), frac, atol=1e-12)
     np.testing.assert_allclose(b.confidence[keep].numpy(), mean, atol=1e-12)
+
+
+# ------------------------------------------------------------------ wiring: config -> GTN -> file
+def test_bayesian_config_builds_gtn_edge_selectors_with_named_blocks(tmp_path):
+    import yaml
+
+    from gtn_torch.coordination.gtn import GeometricTaskNetwork
+    from gtn_torch.features import EdgeFeature
+    from gtn_torch.selectors.factories import bayesian_selector_factory
+    from gtn_torch.skills.spec import SkillSpec
+    from gtn_torch.state import State
+
+    cfg = yaml.safe_load(open("configs/selector/bayesian.yaml"))
+    skills = {"pick": SkillSpec("pick", ("cap",), ("a", "b")), "drop": SkillSpec("drop", ("cap", "bin"))}
+    feat = EdgeFeature.for_skills(skills, facts={"standing": "bool"})
+    gtn = GeometricTaskNetwork(feat, selector_params=cfg["edge_params"])
+    assert gtn.selector_type == "BayesianLogisticSelector" and "selector_type" not in gtn.selector_params
+    rng = np.random.default_rng(0)
+
+    def state(x):
+        return State(ee_pose=[x, 0, 0.3, 1, 0, 0, 0], objects={"cap": [x, 0.1, 0, 1, 0, 0, 0],
+                                                               "bin": [0.5, 0, 0, 1, 0, 0, 0]})
+
+    goal = state(0.5)
+    for _ in range(3):
+        gtn.add_sample("start", gtn.edge_feature("start", state(rng.uniform(-0.1, 0.1)), goal), "pick")
+    sel = gtn.selector("start")
+    assert isinstance(sel, BayesianLogisticSelector)
+    assert [n for n, _ in sel.block_layout(sel.dim)] == [n for n, _ in feat.blocks("start")]
+    assert "to_goal/cap/translation" in sel.explain(gtn.edge_feature("start", state(0.0), goal))
+    path = tmp_path / "gtn.json"
+    gtn.save(path)
+    again = GeometricTaskNetwork.load(path)
+    h = gtn.edge_feature("start", state(0.02), goal)
+    assert again.selector("start").proba_dict(h) == sel.proba_dict(h)
+    branch = bayesian_selector_factory(**{k: v for k, v in cfg["branch"].items() if not k.startswith("_")})
+    assert branch(skills["pick"]).classes == ["a", "b"] and branch(skills["pick"]).open_set is False
