@@ -385,7 +385,7 @@ class Coordinator:
                 fix = self.operator.correct(kind, ctx["state"], ctx["goal"], choice, probs, skill=ctx["skill"])
                 if fix is not None and fix != choice:
                     decision.choice, decision.corrected = self._validate(kind, ctx, fix), True
-                    decision.refit_s += self._teach(f"correct_{kind}", ctx, decision.choice, x, probs)
+                    decision.refit_s += self._teach(f"correct_{kind}", ctx, decision.choice, x, probs, explanation)
         elif self.config.autonomous:
             decision.would_ask = True
             self.operator.notify("decision", **event, choice=choice, confidence=decision.confidence)
@@ -409,7 +409,7 @@ class Coordinator:
             decision.choice = answer
             # an answer against a suggestion above the bound (asked only for novelty or few samples)
             decision.overrode = choice is not None and answer != choice and decision.confidence > rho
-            decision.refit_s += self._teach(kind, ctx, decision.choice, x, probs)
+            decision.refit_s += self._teach(kind, ctx, decision.choice, x, probs, explanation)
         if truth is not None and decision.choice is not None:
             decision.correct = decision.choice == truth
         return decision
@@ -424,12 +424,21 @@ class Coordinator:
     def _validate(self, kind: str, ctx: Mapping[str, Any], answer: str) -> str:
         return self._validate_skill(answer) if kind == "skill" else self._validate_branch(ctx["skill"], answer)
 
-    def _teach(self, journal_kind: str, ctx: Mapping[str, Any], answer: str, x: Any, probs: Mapping[str, float]):
-        """Journal an operator's answer (before acting on it), then learn it; returns the refit seconds."""
+    def _teach(
+        self,
+        journal_kind: str,
+        ctx: Mapping[str, Any],
+        answer: str,
+        x: Any,
+        probs: Mapping[str, float],
+        explanation: Mapping[str, float] | None = None,
+    ) -> float:
+        """Journal an operator's answer (before acting on it) with what drove the robot's own suggestion,
+        then learn it; returns the refit seconds."""
         args = (ctx["episode"], ctx["step"], journal_kind)
         if journal_kind.endswith("skill"):
-            return self._teach_edge(*args, ctx["node"], answer, x, ctx["state"], probs, ctx["learn"])
-        return self._teach_branch(*args, ctx["skill"], answer, x, ctx["state"], probs, ctx["learn"])
+            return self._teach_edge(*args, ctx["node"], answer, x, ctx["state"], probs, ctx["learn"], explanation)
+        return self._teach_branch(*args, ctx["skill"], answer, x, ctx["state"], probs, ctx["learn"], explanation)
 
     @staticmethod
     def _explain(selector: Selector, x: Any, top: int = 5) -> dict[str, float] | None:
@@ -584,21 +593,21 @@ class Coordinator:
             branch_would_ask=False if branch is None else branch.would_ask,
         )
 
-    def _teach_edge(self, ep, step, kind, node, skill, h, state, probs, learn) -> float:
+    def _teach_edge(self, ep, step, kind, node, skill, h, state, probs, learn, explanation=None) -> float:
         """Journal a human's skill answer (before acting on it), then learn it; returns the refit seconds."""
         self._journal(episode=ep, step=step, kind=kind, node=node, skill=None, answer=skill, features=h,
-                      state=state, candidates=probs, human=True, learn=learn)
+                      state=state, candidates=probs, human=True, learn=learn, explanation=explanation)
         if not learn:
             return 0.0
         t0 = time.perf_counter()
         self.gtn.add_sample(node, h, skill)
         return time.perf_counter() - t0
 
-    def _teach_branch(self, ep, step, kind, skill, branch, x, state, probs, learn) -> float:
+    def _teach_branch(self, ep, step, kind, skill, branch, x, state, probs, learn, explanation=None) -> float:
         """Journal a human's branch answer (before acting on it), then learn it; returns the refit seconds."""
         feats = None if x is None or isinstance(x, State) else x
         self._journal(episode=ep, step=step, kind=kind, node=None, skill=skill, answer=branch, features=feats,
-                      state=state, candidates=probs, human=True, learn=learn)
+                      state=state, candidates=probs, human=True, learn=learn, explanation=explanation)
         if not learn:
             return 0.0
         t0 = time.perf_counter()
