@@ -364,6 +364,9 @@ class TerminalOperator(Operator):
         self._print(f"{self._where}{question}")
         if query is not None and not allow_keep:
             self._print(f"  why I ask: {reason_text(query.get('reason'), candidates, query.get('bound'))}")
+            if query.get("explanation"):
+                drivers = ", ".join(f"{name} ({value:+.2f})" for name, value in query["explanation"].items())
+                self._print(f"  what drives my suggestion: {drivers}")
         self._situation(state, goal)
         self._show(listing, candidates, suggestion)
         self.last_override = False
