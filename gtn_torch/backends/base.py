@@ -13,37 +13,8 @@ import abc
 import dataclasses
 from typing import Any
 
-import torch
-
 from gtn_torch.state import State
-
-
-@dataclasses.dataclass
-class ReferenceTrajectory:
-    """A Cartesian reference for the low-level controller.
-
-    Attributes:
-        times: (T,) seconds from the start of the execution, increasing.
-        poses: (T, 7) end-effector poses ``[x, y, z, qw, qx, qy, qz]`` in the world frame.
-        gripper: (T,) gripper command in [0, 1] (0 open / suction off, 1 closed / suction on).
-    """
-
-    times: torch.Tensor
-    poses: torch.Tensor
-    gripper: torch.Tensor
-
-    def __post_init__(self) -> None:
-        from gtn_torch.errors import GtnInputError
-
-        T = self.times.shape[0]
-        if self.times.ndim != 1 or self.poses.shape != (T, 7) or self.gripper.shape != (T,):
-            raise GtnInputError(
-                "ReferenceTrajectory: expected times (T,), poses (T, 7), gripper (T,); got "
-                f"{tuple(self.times.shape)}, {tuple(self.poses.shape)}, {tuple(self.gripper.shape)}"
-            )
-        for name in ("times", "poses", "gripper"):
-            if not torch.isfinite(getattr(self, name)).all():
-                raise GtnInputError(f"ReferenceTrajectory.{name} has non-finite values")
+from gtn_torch.trajectory import ReferenceTrajectory  # re-exported: backends' own imports keep working
 
 
 @dataclasses.dataclass

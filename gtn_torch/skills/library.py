@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from gtn_torch.backends.base import ReferenceTrajectory
 from gtn_torch.errors import GtnInputError, ModelFormatError
 from gtn_torch.geometry.quaternion import (
     quat_apply,
@@ -27,11 +26,11 @@ from gtn_torch.geometry.quaternion import (
 )
 from gtn_torch.geometry.symmetry import canonical_symmetric_pose
 from gtn_torch.skills.demos import SkillDemo, frames_from_state
-from gtn_torch.skills.io import load_model, save_model
 from gtn_torch.skills.retrieval import Retrieval, retrieve
 from gtn_torch.skills.spec import SkillSpec
 from gtn_torch.skills.tp_hsmm import TPHSMM
 from gtn_torch.state import State
+from gtn_torch.trajectory import ReferenceTrajectory
 
 LIBRARY_FORMAT_VERSION = 1
 
@@ -304,7 +303,7 @@ class SkillLibrary:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         for name, model in self.models.items():
-            save_model(model, directory / f"{name}.safetensors")
+            model.save(directory / f"{name}.safetensors")
         meta = {
             "format_version": LIBRARY_FORMAT_VERSION,
             "skills": {n: s.to_json() for n, s in self.specs.items()},
@@ -334,7 +333,8 @@ class SkillLibrary:
             specs = {n: SkillSpec.from_json(s) for n, s in meta["skills"].items()}
         except (KeyError, TypeError, GtnInputError) as err:
             raise ModelFormatError(f"{path}: field 'skills' is malformed ({err!r})") from None
-        models = {n: load_model(directory / f"{n}.safetensors") for n in specs}
+        # each model file must carry the very spec library.json names (same branches, frames, order)
+        models = {n: TPHSMM.load(directory / f"{n}.safetensors", expect_spec=specs[n]) for n in specs}
         return cls(
             specs, models, meta.get("retrieval", {}), meta.get("held_objects", {}), meta.get("carry_rotation", {})
         )

@@ -22,13 +22,13 @@ import math
 
 import torch
 
-from gtn_torch.backends.base import ReferenceTrajectory
 from gtn_torch.control.lqr import track_gaussians
 from gtn_torch.errors import GtnInputError
 from gtn_torch.geometry.frames import Frames
 from gtn_torch.geometry.manifold import Quaternion
-from gtn_torch.skills.tp_hsmm import TPHSMM
+from gtn_torch.skills.tp_hsmm import TPHSMM, require_float64
 from gtn_torch.skills.viterbi import endpoint_log_obs, hsmm_viterbi, left_to_right_chain
+from gtn_torch.trajectory import ReferenceTrajectory
 
 
 @dataclasses.dataclass
@@ -36,13 +36,14 @@ class Retrieval:
     """A retrieved skill execution.
 
     Attributes:
-        reference: the low-level controller's reference (times, poses (T, 7), gripper (T,)).
+        reference: the low-level controller's reference (times, poses (T, 7), gripper (T,)); None when the
+            model's manifold is not the robot layout ``[position(3), quaternion, gripper(1)]``.
         observations: (T, E) the reference on the model's manifold (E = 8 for pose + gripper).
         components: (T,) component index per step (Viterbi).
         mu: (K, E) world means of the branch's components; Sigma: (K, d, d) tangent covariances.
     """
 
-    reference: ReferenceTrajectory
+    reference: ReferenceTrajectory | None
     observations: torch.Tensor
     components: torch.Tensor
     mu: torch.Tensor
@@ -61,6 +62,7 @@ def retrieve(
     crisp_gripper: bool = True,
     vel_weight: float = 0.0,
     rotation_control_cost: float | None = None,
+    goal_std: float = 1e-3,
 ) -> Retrieval:
     """Retrieve one execution of ``branch`` of ``model`` in the situation given by ``frames``.
 
@@ -69,7 +71,9 @@ def retrieve(
         branch: branch name or index.
         frames: the skill's P frames in the new situation (poses (P, 7) or ``Frames``).
         start: (E,) observation at the start (for the robot: ``State.robot_vector()``).
-        goal: optional (E,) observation the execution should end at.
+        goal: optional (E,) observation the execution should end at: it weighs in the Viterbi's last step and
+            the last LQR target becomes the product of the last component's Gaussian with ``N(goal, goal_std^2 I)``
+            (in the tangent space at the start), so the reference ends at the goal to about ``goal_std``.
         n_steps: length of the reference in model steps (``model.dt_s`` each); default: the sum of the
             branch's mean durations.
         control_cost: LQR weight on squared accelerations (tangent units per s^2); smaller tracks the
@@ -87,12 +91,19 @@ def retrieve(
             ``control_cost``. The LQR has one scalar control cost, so the orientation coordinates are
             scaled by ``sqrt(rotation_control_cost / control_cost)`` before tracking (which leaves the
             tracking cost unchanged and multiplies their control cost by the ratio) and scaled back after.
+        goal_std: standard deviation (tangent units: m, rad, gripper) of the goal constraint; > 0.
+
+    Works on any manifold of the model (differentiable in ``model.mu``, ``model.raw_chol`` and the frame poses;
+    the Viterbi path is discrete and carries no gradient). Only the robot layout gets a ``reference``.
 
     Returns:
         :class:`Retrieval`.
     """
+    require_float64(model, "retrieve")
     manifold = model.manifold
-    start = manifold.validate(torch.as_tensor(start, dtype=torch.float64), name="start")
+    if not (isinstance(goal_std, (int, float)) and goal_std > 0):
+        raise GtnInputError(f"goal_std: expected a float > 0, got {goal_std!r}")
+    start = manifold.validate(torch.as_tensor(start, dtype=torch.float64), name="start").to(model.device)
     if start.shape != (manifold.embed_dim,):
         raise GtnInputError(f"start: expected shape ({manifold.embed_dim},), got {tuple(start.shape)}")
     b = model.branch_index(branch)
@@ -110,7 +121,9 @@ def retrieve(
     log_start = _gaussian_logpdf(u_start, chol)
     log_goal = None
     if goal is not None:
-        goal = manifold.validate(torch.as_tensor(goal, dtype=torch.float64), name="goal")
+        goal = manifold.validate(torch.as_tensor(goal, dtype=torch.float64), name="goal").to(model.device)
+        if goal.shape != (manifold.embed_dim,):
+            raise GtnInputError(f"goal: expected shape ({manifold.embed_dim},), got {tuple(goal.shape)}")
         log_goal = _gaussian_logpdf(manifold.log(mu, goal.expand_as(mu)), chol)
     log_obs = endpoint_log_obs(T, log_start, log_goal)
     log_init, log_trans, log_final = left_to_right_chain(K)
@@ -122,7 +135,7 @@ def retrieve(
     S_k = J @ Sigma @ J.transpose(-1, -2)
     S_k = 0.5 * (S_k + S_k.transpose(-1, -2))
     d = u_k.shape[-1]
-    scale = torch.ones(d, dtype=u_k.dtype)
+    scale = torch.ones(d, dtype=u_k.dtype, device=u_k.device)
     if rotation_control_cost is not None:
         if not (rotation_control_cost > 0 and control_cost > 0):
             raise GtnInputError(
@@ -131,16 +144,17 @@ def retrieve(
         for blk, sl in zip(manifold.blocks, manifold.tangent_slices):
             if isinstance(blk, Quaternion):
                 scale[sl] = math.sqrt(rotation_control_cost / control_cost)
-    u_s = u_k * scale
-    S_s = S_k * scale[:, None] * scale[None, :]
-    solution = track_gaussians(
-        u_s[components], S_s[components], torch.zeros_like(u_k[0]), model.dt_s, control_cost, vel_weight=vel_weight
-    )
+    u_s = (u_k * scale)[components]  # (T, d)
+    S_s = (S_k * scale[:, None] * scale[None, :])[components]  # (T, d, d)
+    if goal is not None:
+        u_s, S_s = _condition_last_step(u_s, S_s, manifold.log(start, goal) * scale, goal_std**2 * scale**2)
+    solution = track_gaussians(u_s, S_s, torch.zeros_like(u_k[0]), model.dt_s, control_cost, vel_weight=vel_weight)
     tangent = solution.x[:, :d] / scale
     observations = manifold.exp(start.expand(T, -1), tangent)
-    if crisp_gripper and manifold.embed_dim == 8 and manifold.tangent_dim == 7:
-        observations[:, 7] = (mu[components, 7] > 0.5).to(observations.dtype)
-    reference = _to_reference(observations, model.dt_s, manifold)
+    robot = _is_robot_layout(manifold)
+    if crisp_gripper and robot:
+        observations = torch.cat([observations[:, :7], (mu[components, 7:8] > 0.5).to(observations.dtype)], -1)
+    reference = _to_reference(observations, model.dt_s) if robot else None
     return Retrieval(reference, observations, components, mu, Sigma)
 
 
@@ -151,13 +165,27 @@ def _gaussian_logpdf(u: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
     return -0.5 * (z**2).sum(-1) - half_logdet - 0.5 * u.shape[-1] * math.log(2 * math.pi)
 
 
-def _to_reference(observations: torch.Tensor, dt: float, manifold) -> ReferenceTrajectory:
+def _condition_last_step(u: torch.Tensor, S: torch.Tensor, goal_u: torch.Tensor, goal_var: torch.Tensor):
+    """The Gaussian sequence u (T, d), S (T, d, d) with its last step multiplied by N(goal_u, diag(goal_var))."""
+    P1 = torch.cholesky_inverse(torch.linalg.cholesky(S[-1]))
+    Pg = torch.diag(1.0 / goal_var)
+    S_last = torch.cholesky_inverse(torch.linalg.cholesky(P1 + Pg))
+    u_last = S_last @ (P1 @ u[-1] + Pg @ goal_u)
+    S_last = 0.5 * (S_last + S_last.T)
+    return torch.cat([u[:-1], u_last[None]]), torch.cat([S[:-1], S_last[None]])
+
+
+def _is_robot_layout(manifold) -> bool:
+    """[position(3), quaternion, gripper(1)]: the layout of ``State.robot_vector()``."""
+    b = manifold.blocks
+    return (
+        len(b) == 3 and getattr(b[0], "position", False) and isinstance(b[1], Quaternion) and b[2].embed_dim == 1
+        and not isinstance(b[2], Quaternion)
+    )
+
+
+def _to_reference(observations: torch.Tensor, dt: float) -> ReferenceTrajectory:
     """Robot observations (T, 8) ``[pos, quat, gripper]`` -> a controller reference."""
-    if manifold.embed_dim != 8 or manifold.tangent_dim != 7:
-        raise GtnInputError(
-            "retrieval to a robot reference needs the robot pose manifold [position(3), quaternion, gripper(1)]; "
-            f"got {manifold!r}"
-        )
     T = observations.shape[0]
-    times = torch.arange(T, dtype=torch.float64) * dt
+    times = torch.arange(T, dtype=torch.float64, device=observations.device) * dt
     return ReferenceTrajectory(times, observations[:, :7].clone(), observations[:, 7].clamp(0.0, 1.0))
