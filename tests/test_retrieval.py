@@ -64,3 +64,41 @@ def test_retrieval_errors(reaching):
         retrieve(model, "nope", f, gt[0])
     with pytest.raises(GtnInputError, match="frames"):
         retrieve(model, b, f[:1], gt[0])
+
+
+def test_goal_conditions_the_retrieval(reaching):
+    """A goal 30 cm from where the skill would end moves the end there (it used to give identical output)."""
+    ds, model = reaching
+    f, b, gt = ds.test_frames[0], ds.test_branches[0], ds.test_trajectories[0]
+    free = retrieve(model, b, f, gt[0]).observations
+    goal = free[-1].clone()
+    goal[:3] += torch.tensor([0.3, 0.0, 0.0], dtype=torch.float64)
+    obs = retrieve(model, b, f, gt[0], goal=goal).observations
+    assert (obs[-1, :3] - goal[:3]).norm() < 0.01
+    assert (free[-1, :3] - goal[:3]).norm() > 0.29
+    assert torch.allclose(obs[0, :7], gt[0, :7], atol=1e-9)  # still from the start
+    # a goal where the skill ends anyway changes the end by little
+    near = retrieve(model, b, f, gt[0], goal=free[-1]).observations
+    assert (near[-1, :3] - free[-1, :3]).norm() < 1e-3
+    with pytest.raises(GtnInputError, match="goal_std"):
+        retrieve(model, b, f, gt[0], goal=goal, goal_std=0.0)
+
+
+def test_retrieval_on_a_euclidean_manifold_has_no_robot_reference():
+    from gtn_torch.geometry import Frames, euclidean
+    from gtn_torch.skills.demos import SkillDemo
+    from gtn_torch.skills.spec import SkillSpec
+
+    g = torch.Generator().manual_seed(0)
+    demos = []
+    for i in range(3):  # a 2-D curve in frame 0, the frames shifted per demo
+        b = 0.3 * torch.randn(2, 2, generator=g, dtype=torch.float64)
+        s = torch.linspace(0, 1, 40 + 3 * i, dtype=torch.float64)[:, None]
+        noise = 0.01 * torch.randn(s.shape[0], 2, generator=g, dtype=torch.float64)
+        loc = torch.cat([torch.sin(3 * s), s**2], 1) + noise
+        demos.append(SkillDemo(loc + b[0], Frames(torch.eye(2, dtype=torch.float64).expand(2, 2, 2), b), "a"))
+    m = TPHSMM.fit(demos, SkillSpec("e", ("o",), ("a",), 4), euclidean(2))
+    r = retrieve(m, "a", demos[0].frames, demos[0].observations[0], n_steps=40)
+    assert r.reference is None and r.observations.shape == (40, 2)
+    # it follows the demo it was learned from (same frames): mean distance well under the demo's extent
+    assert torch.cdist(demos[0].observations, r.observations).min(1).values.mean() < 0.1

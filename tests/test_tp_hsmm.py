@@ -310,3 +310,53 @@ def test_demo_from_states_uses_initial_frames():
     assert frames.n_frames == 3 and frames.batch_shape == (1,)
     with pytest.raises(GtnInputError, match="no object 'peg'"):
         demo_from_states([State(ee_pose=[0, 0, 0, *q], objects={"cap": [0, 0, 0, *q]})], spec, "a", 0.02)
+
+
+# ------------------------------------------------------------------------------------------ stopping rule
+def test_convergence_is_reported_honestly():
+    import warnings
+
+    demos = euclid_demos()
+    spec = SkillSpec("e", ("o",), ("a",), 4)
+    # plain ML EM: monotone, stops by the documented rule with converged True and a change below tol
+    m = TPHSMM.fit(demos, spec, euclidean(2), shrinkage=0.0, max_iter=200, tol=1e-6)
+    info = m.fit_info
+    n_steps = sum(d.observations.shape[0] for d in demos)
+    assert info["converged"] and info["stop_reason"] == "converged"
+    assert abs(info["loglik"][-1] - info["loglik"][-2]) < 1e-6 * n_steps
+    # the cap runs out: a warning and converged False
+    with pytest.warns(RuntimeWarning, match="max_iter=2"):
+        m = TPHSMM.fit(demos, spec, euclidean(2), shrinkage=0.0, max_iter=2, tol=0.0)
+    assert not m.fit_info["converged"] and m.fit_info["stop_reason"] == "max_iter"
+    # whatever the rule stopped on, converged is True only when the last change is below tol
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for shrink in (0.3, 0.5, 0.8):
+            info = TPHSMM.fit(demos, spec, euclidean(2), shrinkage=shrink, max_iter=30).fit_info
+            gain = info["loglik"][-1] - info["loglik"][-2]
+            assert info["converged"] == (abs(gain) < 1e-6 * n_steps), (shrink, info["stop_reason"], gain)
+            assert (info["stop_reason"] == "objective_decreased") == (gain < 0 and not info["converged"])
+
+
+def test_shrinkage_never_mixes_the_units_of_a_euclidean_block():
+    """[position, velocity] in one Euclidean block: the shrinkage target keeps each coordinate's own variance.
+
+    Velocities 100x larger than positions: an isotropic block target would put ~velocity-sized variances on
+    the positions (the 15 cm errors of the issue); per-coordinate targets give each coordinate's own variance."""
+    g = torch.Generator().manual_seed(0)
+    demos = []
+    for i in range(3):
+        T = 50 + i
+        s = torch.linspace(0, 1, T, dtype=f64)[:, None]
+        pos = torch.cat([s, s**2], 1) * 0.1 + 0.002 * torch.randn(T, 2, generator=g, dtype=f64)
+        vel = torch.cat([torch.ones_like(s), 2 * s], 1) * 10.0 + 0.2 * torch.randn(T, 2, generator=g, dtype=f64)
+        A, b = torch.eye(4, dtype=f64).expand(1, 4, 4), torch.zeros(1, 4, dtype=f64)
+        demos.append(SkillDemo(torch.cat([pos, vel], 1), Frames(A, b), "a"))
+    spec = SkillSpec("pv", (), ("a",), 3)
+    m = TPHSMM.fit(demos, spec, euclidean(4), shrinkage=0.5)
+    ml = TPHSMM.fit(demos, spec, euclidean(4), shrinkage=0.0)
+    var, var_ml = m.Sigma.diagonal(dim1=-2, dim2=-1), ml.Sigma.diagonal(dim1=-2, dim2=-1)
+    # the diagonal stays near the ML one (segmentations differ a little): shrinkage pulls the off-diagonal terms
+    assert torch.allclose(var, var_ml, rtol=0.15)
+    # an isotropic block target would have given the positions half the block's mean variance (> 0.5)
+    assert var[..., :2].max() < 1e-3 and var[..., 2:].mean(-1).min() > 1.0

@@ -1,7 +1,8 @@
 """Unit quaternions (``wxyz``) and the S^3 tangent space in the body convention.
 
-Everything is batched over leading dimensions ``(...)`` and float64-friendly. Products, conjugates,
-matrices and axis-angle conversions come from ``pytorch_kinematics.transforms``; this module adds
+Everything is batched over leading dimensions ``(...)`` and float64-friendly. Products, conjugates and
+matrices come from ``pytorch_kinematics.transforms``; this module adds the exp map (with a Taylor branch at zero
+rotation, where pytorch_kinematics' axis-angle conversion has a NaN gradient),
 validation, sign handling, the body-convention log/exp maps, the right Jacobian of SO(3) and the
 weighted Karcher mean.
 
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import torch
 from pytorch_kinematics.transforms import (
-    axis_angle_to_quaternion,
     matrix_to_quaternion,
     quaternion_apply,
     quaternion_raw_multiply,
@@ -125,9 +125,21 @@ def quat_apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return quaternion_apply(q, v)
 
 
+# Below this rotation angle (rad) exp / log use Taylor series: exact to float64 precision there, and the
+# gradient at zero rotation is finite (the closed forms divide 0 by 0).
+_SMALL_ANGLE = 1e-4
+
+
 def quat_exp(v: torch.Tensor) -> torch.Tensor:
-    """Rotation vector to unit quaternion; v: (..., 3) radians -> (..., 4) (w >= 0 for |v| <= pi)."""
-    return axis_angle_to_quaternion(v)
+    """Rotation vector to unit quaternion; v: (..., 3) radians -> (..., 4) (w >= 0 for |v| <= pi).
+
+    ``(cos(th/2), sin(th/2) v / th)`` with ``th = |v|``; near zero the Taylor series (differentiable at 0)."""
+    th2 = (v * v).sum(-1, keepdim=True)
+    small = th2 < _SMALL_ANGLE**2
+    th = torch.where(small, torch.ones_like(th2), th2).sqrt()
+    w = torch.where(small, 1.0 - th2 / 8.0 + th2 * th2 / 384.0, torch.cos(0.5 * th))
+    s = torch.where(small, 0.5 - th2 / 48.0 + th2 * th2 / 3840.0, torch.sin(0.5 * th) / th)
+    return torch.cat([w, s * v], -1)
 
 
 def quat_log(q: torch.Tensor) -> torch.Tensor:
@@ -139,10 +151,16 @@ def quat_log(q: torch.Tensor) -> torch.Tensor:
     """
     w = q[..., :1]
     v = q[..., 1:]
-    n = (v * v).sum(-1, keepdim=True).sqrt_()  # (vector_norm on a strided slice is ~10x slower)
-    # Angle 2 atan2(|v|, |w|) in [0, pi] is the shortest rotation; atan2 stays accurate for tiny |v|,
-    # and v = 0 gives 0 whatever the clamped denominator. copysign flips v when w < 0 (q -> -q).
-    scale = torch.atan2(n, w.abs()).div_(n.clamp_min_(1e-300)).mul_(2.0)
+    n2 = (v * v).sum(-1, keepdim=True)  # (vector_norm on a strided slice is ~10x slower)
+    aw = w.abs()
+    # Angle 2 atan2(|v|, |w|) in [0, pi] is the shortest rotation. Where |v| is tiny against |w| the Taylor
+    # series of 2 atan(n / |w|) / n keeps value and gradient finite (no in-place ops: autograd runs through).
+    # copysign flips v when w < 0 (q -> -q).
+    small = n2 < (_SMALL_ANGLE**2) * (w * w)
+    n = torch.where(small | (n2 == 0), torch.ones_like(n2), n2).sqrt()
+    aws = torch.where(small, aw, torch.ones_like(aw))
+    r2 = n2 / (aws * aws)
+    scale = torch.where(small, 2.0 * (1.0 - r2 / 3.0 + r2 * r2 / 5.0) / aws, 2.0 * torch.atan2(n, aw) / n)
     return v * torch.copysign(scale, w)
 
 
@@ -192,9 +210,8 @@ def _hat(v: torch.Tensor) -> torch.Tensor:
 def so3_right_jacobian(v: torch.Tensor) -> torch.Tensor:
     """Right Jacobian of SO(3): ``exp(v + d) ≈ exp(v) ⊗ exp(J_r(v) d)``; v: (..., 3) -> (..., 3, 3)."""
     th2 = (v * v).sum(-1)[..., None, None]
-    th = th2.sqrt()
-    small = th < 1e-4
-    ths = torch.where(small, torch.ones_like(th), th)
+    small = th2 < 1e-8  # |v| < 1e-4; the sqrt only sees safe values (its gradient at 0 is NaN)
+    ths = torch.where(small, torch.ones_like(th2), th2).sqrt()
     # Taylor expansions below 1e-4 rad keep the coefficients accurate to float64 precision.
     a = torch.where(small, 0.5 - th2 / 24.0, (1.0 - torch.cos(ths)) / ths**2)
     b = torch.where(small, 1.0 / 6.0 - th2 / 120.0, (ths - torch.sin(ths)) / ths**3)
@@ -209,9 +226,8 @@ def so3_right_jacobian_inv(v: torch.Tensor) -> torch.Tensor:
     Singular at |v| = 2 pi; for shortest rotations (|v| <= pi) it is well defined.
     """
     th2 = (v * v).sum(-1)[..., None, None]
-    th = th2.sqrt()
-    small = th < 1e-4
-    ths = torch.where(small, torch.ones_like(th), th)
+    small = th2 < 1e-8  # |v| < 1e-4; the sqrt only sees safe values (its gradient at 0 is NaN)
+    ths = torch.where(small, torch.ones_like(th2), th2).sqrt()
     c = torch.where(
         small,
         1.0 / 12.0 + th2 / 720.0,

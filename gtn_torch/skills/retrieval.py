@@ -62,7 +62,7 @@ def retrieve(
     crisp_gripper: bool = True,
     vel_weight: float = 0.0,
     rotation_control_cost: float | None = None,
-    goal_std: float = 1e-3,
+    goal_std: float = 1e-4,
 ) -> Retrieval:
     """Retrieve one execution of ``branch`` of ``model`` in the situation given by ``frames``.
 
@@ -72,8 +72,8 @@ def retrieve(
         frames: the skill's P frames in the new situation (poses (P, 7) or ``Frames``).
         start: (E,) observation at the start (for the robot: ``State.robot_vector()``).
         goal: optional (E,) observation the execution should end at: it weighs in the Viterbi's last step and
-            the last LQR target becomes the product of the last component's Gaussian with ``N(goal, goal_std^2 I)``
-            (in the tangent space at the start), so the reference ends at the goal to about ``goal_std``.
+            the LQR targets of the last component (where the demos ended) become its product with
+            ``N(goal, goal_std^2 I)`` (in the tangent space at the start), so the reference ends at the goal.
         n_steps: length of the reference in model steps (``model.dt_s`` each); default: the sum of the
             branch's mean durations.
         control_cost: LQR weight on squared accelerations (tangent units per s^2); smaller tracks the
@@ -147,7 +147,10 @@ def retrieve(
     u_s = (u_k * scale)[components]  # (T, d)
     S_s = (S_k * scale[:, None] * scale[None, :])[components]  # (T, d, d)
     if goal is not None:
-        u_s, S_s = _condition_last_step(u_s, S_s, manifold.log(start, goal) * scale, goal_std**2 * scale**2)
+        # the last component (where the demos ended) becomes its product with the goal Gaussian
+        u_s, S_s = _condition_on_goal(
+            u_s, S_s, components == K - 1, manifold.log(start, goal) * scale, goal_std**2 * scale**2
+        )
     solution = track_gaussians(u_s, S_s, torch.zeros_like(u_k[0]), model.dt_s, control_cost, vel_weight=vel_weight)
     tangent = solution.x[:, :d] / scale
     observations = manifold.exp(start.expand(T, -1), tangent)
@@ -165,14 +168,16 @@ def _gaussian_logpdf(u: torch.Tensor, chol: torch.Tensor) -> torch.Tensor:
     return -0.5 * (z**2).sum(-1) - half_logdet - 0.5 * u.shape[-1] * math.log(2 * math.pi)
 
 
-def _condition_last_step(u: torch.Tensor, S: torch.Tensor, goal_u: torch.Tensor, goal_var: torch.Tensor):
-    """The Gaussian sequence u (T, d), S (T, d, d) with its last step multiplied by N(goal_u, diag(goal_var))."""
-    P1 = torch.cholesky_inverse(torch.linalg.cholesky(S[-1]))
+def _condition_on_goal(u, S, where, goal_u, goal_var):
+    """The Gaussian sequence u (T, d), S (T, d, d) with the steps ``where`` (T,) multiplied by
+    N(goal_u, diag(goal_var)) (information form)."""
+    P = torch.cholesky_inverse(torch.linalg.cholesky(S[where]))  # (n, d, d)
     Pg = torch.diag(1.0 / goal_var)
-    S_last = torch.cholesky_inverse(torch.linalg.cholesky(P1 + Pg))
-    u_last = S_last @ (P1 @ u[-1] + Pg @ goal_u)
-    S_last = 0.5 * (S_last + S_last.T)
-    return torch.cat([u[:-1], u_last[None]]), torch.cat([S[:-1], S_last[None]])
+    Sc = torch.cholesky_inverse(torch.linalg.cholesky(P + Pg))
+    uc = (Sc @ (P @ u[where][..., None] + (Pg @ goal_u)[:, None]))[..., 0]
+    Sc = 0.5 * (Sc + Sc.transpose(-1, -2))
+    w = where[:, None]
+    return torch.where(w, 0.0, u).index_put((where,), uc), torch.where(w[..., None], 0.0, S).index_put((where,), Sc)
 
 
 def _is_robot_layout(manifold) -> bool:

@@ -432,8 +432,9 @@ class TPHSMM(torch.nn.Module):
             shrinkage: lambda in [0, 1]; each M-step covariance becomes ``(1 - lambda) S + lambda diag(t)``
                 before ``reg`` is added, with ``t`` the mean variance of each quaternion or position block and
                 each coordinate's own variance on other Euclidean blocks (which may mix units). With ~2 demos
-                per branch a frame's covariance is nearly rank one across demos and falsely confident; shrinkage fixes that (synthetic reaching, 2 demos/branch: mean path error
-                24 cm without, 2 cm with 0.5-0.6). 0 gives plain maximum-likelihood EM.
+                per branch a frame's covariance is nearly rank one across demos and falsely confident; shrinkage
+                fixes that (synthetic reaching, 2 demos/branch: mean path error 24 cm without, 2 cm with
+                0.5-0.6). 0 gives plain maximum-likelihood EM.
             frame_reg: optional extra variance per frame added to the diagonal like ``reg`` (so it is part
                 of ``Sigma``; ``reg`` stays the common part): broadcastable to ``(P, dt)``, e.g. ``(P, 1)``
                 or ``(P, dt)``. A frame's covariance from two demos that started alike is falsely
