@@ -63,6 +63,7 @@ def retrieve(
     vel_weight: float = 0.0,
     rotation_control_cost: float | None = None,
     goal_std: float = 1e-4,
+    components: torch.Tensor | None = None,
 ) -> Retrieval:
     """Retrieve one execution of ``branch`` of ``model`` in the situation given by ``frames``.
 
@@ -92,6 +93,8 @@ def retrieve(
             scaled by ``sqrt(rotation_control_cost / control_cost)`` before tracking (which leaves the
             tracking cost unchanged and multiplies their control cost by the ratio) and scaled back after.
         goal_std: standard deviation (tangent units: m, rad, gripper) of the goal constraint; > 0.
+        components: optional (T,) long component sequence to use instead of the Viterbi's (e.g. a path held
+            fixed while fine-tuning); its length sets ``n_steps``.
 
     Works on any manifold of the model (differentiable in ``model.mu``, ``model.raw_chol`` and the frame poses;
     the Viterbi path is discrete and carries no gradient). Only the robot layout gets a ``reference``.
@@ -110,6 +113,13 @@ def retrieve(
     mu, Sigma = model.world_gaussians(frames, b)  # (K, E), (K, d, d)
     K = mu.shape[0]
     dur_mean, dur_std = model.duration_mean(b), model.duration_std(b)
+    if components is not None:
+        components = torch.as_tensor(components, device=mu.device)
+        if components.ndim != 1 or components.dtype != torch.long or not bool(
+            ((components >= 0) & (components < K)).all()
+        ):
+            raise GtnInputError(f"components: expected a (T,) long tensor of indices in [0, {K}), got {components!r}")
+        n_steps = components.shape[0]
     T = int(n_steps) if n_steps is not None else max(K, int(round(float(dur_mean.sum()))))
     d_max = max(int(math.ceil(float((dur_mean + duration_sigmas * dur_std).max()))), math.ceil(T / K))
     if T < K:
@@ -125,10 +135,11 @@ def retrieve(
         if goal.shape != (manifold.embed_dim,):
             raise GtnInputError(f"goal: expected shape ({manifold.embed_dim},), got {tuple(goal.shape)}")
         log_goal = _gaussian_logpdf(manifold.log(mu, goal.expand_as(mu)), chol)
-    log_obs = endpoint_log_obs(T, log_start, log_goal)
-    log_init, log_trans, log_final = left_to_right_chain(K)
-    log_dur = model.log_duration_pmf(b, d_max)
-    components, _ = hsmm_viterbi(log_obs, log_init, log_trans, log_dur, log_final)
+    if components is None:
+        log_obs = endpoint_log_obs(T, log_start, log_goal)
+        log_init, log_trans, log_final = left_to_right_chain(K)
+        log_dur = model.log_duration_pmf(b, d_max)
+        components, _ = hsmm_viterbi(log_obs, log_init, log_trans, log_dur, log_final)
 
     # The Gaussian sequence in the tangent space at the start, then LQR.
     u_k, J = manifold.log_with_jacobian(start.expand_as(mu), mu)  # (K, d), (K, d, d)
