@@ -204,7 +204,9 @@ def _segment_posterior_kt(logb: torch.Tensor, lengths: torch.Tensor) -> tuple[to
     cdf[:, 0] = 1.0
     cdf[:, K] = 0.0
     logstart = (A[:, : K - 1, :T] + Bw[:, 1:, :T]).sub_(logZ[:, None, None])
-    torch.cumsum(logstart.exp_(), -1, out=cdf[:, 1:K])
+    # exp of very negative arguments takes libm's slow path (~100x slower than the rest of the E-step);
+    # below e^-700 (~1e-304) a start probability adds nothing to a CDF in float64 anyway
+    torch.cumsum(logstart.clamp_min_(-700.0).exp_(), -1, out=cdf[:, 1:K])
     cdf[:, 1:K].clamp_(0.0, 1.0)
     gamma = (cdf[:, :K] - cdf[:, 1:]).clamp_min_(0.0)
     return gamma, logZ
