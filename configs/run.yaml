@@ -4,8 +4,8 @@ defaults:
   - _self_
   - task: bin_sorting
   - features: relative
-  - selector/branch: logistic
-  - selector/edge: logistic
+  - selector/branch: bayesian    # logistic: the paper's (docs/results/tuning.md says why)
+  - selector/edge: bayesian
   - protocol: default
   - operator: simulated
   - backend: mujoco
@@ -30,7 +30,7 @@ coordinator:
   rho_branch: 0.8
   max_steps: 12
   min_samples: 0
-  novelty_threshold: 3.0   # beyond the paper: a state unlike the node's data makes the robot ask
+  novelty_threshold: null  # beyond the paper, for selectors that cannot tell (3.0 with logistic selectors)
   confirm_below: null      # beyond the paper: re-ask an answer the data contradict (p below this)
   checkpoint_every: 1
 
