@@ -1,6 +1,7 @@
 # @package _global_
-# Issue 10's ablation: GTN with the paper's selectors, with the novelty rule, and with Bayesian selectors,
-# on both cells over the report seeds of Table I (same problems, same demonstrations).
+# The selector ablation: GTN with the paper's logistic selectors, and with the novelty rule added, on both
+# cells over the report seeds of Table I (same problems, same demonstrations); Table I's GTN row is the
+# default, Bayesian selectors (+variant=bayesian reruns it under its own name).
 #   python experiments/run.py experiment=selector_ablation
 defaults:
   - override /hydra/launcher: local
@@ -17,5 +18,5 @@ hydra:
   sweeper:
     params:
       task: assembly,bin_sorting
-      +variant: paper,novelty,bayesian
+      +variant: paper,novelty
       seed: range(10000,10010)
