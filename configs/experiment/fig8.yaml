@@ -1,11 +1,15 @@
 # @package _global_
-# The paper's Fig. 8: human inputs per block of 5 executions and the lowest confidence, GTN only,
-# both applications, 10 seeds.
+# Fig. 8 past the paper's 20 executions: human inputs per block of 5 executions and the lowest confidence
+# over 60 learning executions, GTN (default selectors), both cells, the report seeds of Table I.
+#   python experiments/run.py experiment=fig8
+#   python experiments/report.py multirun/fig8 --out docs/results/learning_curves
 defaults:
   - override /hydra/launcher: local
 loop:
+  n_train: 60
+  n_test: 20
   progress: false
-  n_test: 10
+  figure_every: 0
 hydra:
   mode: MULTIRUN
   sweep:
@@ -14,4 +18,4 @@ hydra:
   sweeper:
     params:
       task: assembly,bin_sorting
-      seed: range(0,10)
+      seed: range(10000,10010)
