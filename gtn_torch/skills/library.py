@@ -34,16 +34,14 @@ from gtn_torch.trajectory import ReferenceTrajectory
 
 LIBRARY_FORMAT_VERSION = 1
 
-# Defaults for learning from the few scripted demos of an application (measured on both MuJoCo apps):
-# the start-pose frame (frame 0) is trusted near its origin only (lever arm 0.3 rad: it no longer pulls
-# the grasp 1-2 cm off the object; assembly grasps land within 1 mm); so is the frame of an object held
-# at the start (it is the start pose again, offset by the grasp); other object frames get none (a lever
-# arm on the bin frame broke the tilted wall picks, one on the box in the bin the grasps).
+# Defaults for learning from a few demonstrations (docs/results/tuning.md: chosen on which seeds).
+# The start-pose frame (frame 0) is trusted near its origin only (a lever arm): far from the start the
+# object frames should decide where the hand goes; the same holds for the frame of an object held at the
+# start (the start pose again, offset by the grasp); other object frames get none (on the bin frame it
+# broke the tilted wall picks).
 START_FRAME_LEVER_ARM_RAD = 0.3
-# ... and vague in orientation too (variance 0.05 rad^2, ~13 deg, on frame 0's rotation dims): two demos
-# from one start orientation made it as sure of the grasp orientation as the object frame, so a new
-# start yaw turned the boundary grasp 5 deg and 5 mm off (the cap then hung on a finger in drop/from_side)
-# and shifted the wall-pick cup 1-2 cm; with it drop/from_side 4/11 -> 12/12, press_shift/corner_pn 0/2 -> 2/2.
+# ... and vague in orientation too (a variance on frame 0's rotation dimensions, ~13 deg): demos from one
+# start orientation would otherwise make it as sure of the grasp orientation as the object frame.
 START_FRAME_ORIENTATION_VAR = 0.05
 HELD_OBJECT_DISTANCE_M = 0.06
 # skills that start holding an object are modelled as the motion of that object (carried_point_demo)
@@ -53,10 +51,8 @@ MODEL_HELD_OBJECT = True
 # hand's orientation (a box dropped into a bin at any yaw: its yaw would otherwise correlate spuriously
 # with the place in two demos)
 CARRY_ROTATION_MAX_SPREAD_RAD = 0.2
-# Retrieval: a damped LQR (vel_weight 3: the demos' speeds instead of 4-5x faster references that
-# tripped the joint-speed guard in flip / scan / drop_bin) with orientation moves 10x dearer than
-# positions (rotation_control_cost 1e-4 vs control_cost 1e-5). Sweep over seeds 1000-1039 (tasks solved
-# bin_sorting / assembly): vel_weight 0: 19 / 26, 3: 34 / 30, 10: 33 / 32, 3 + rotation cost: 34 / 32.
+# Retrieval: a damped LQR (references at the demos' speeds, not faster ones that trip the joint-speed
+# guard) with orientation moves dearer than positions.
 DEFAULT_RETRIEVAL: dict[str, Any] = {"vel_weight": 3.0, "rotation_control_cost": 1e-4}
 
 
