@@ -143,7 +143,7 @@ class StartVariation:
         """The (unrecorded) move from ``state``'s hand pose to a displaced start pose."""
         from scipy.spatial.transform import Rotation
 
-        from gtn_torch.backends.mujoco.apps.common import Waypoint, waypoints_to_reference
+        from gtn_torch.backends.mujoco.apps.scripting import Waypoint, waypoints_to_reference
 
         ee = state.ee_pose.numpy().astype(np.float64)
         g = float(state.gripper)

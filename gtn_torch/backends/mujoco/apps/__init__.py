@@ -1,7 +1,12 @@
 """The paper's two applications on the MuJoCo Panda: ``Assembly`` (gripper) and ``BinSorting`` (suction).
 
-Importing this package registers their scenes ("assembly", "bin_sorting") with the scene registry of
-``gtn_torch.backends.mujoco.scene`` (used by the render tool).
+Each cell is a package (``assembly/``, ``bin_sorting/``) with one concern per module on the shared
+base of ``base.py`` (``CellApplication``, ``CellBackend``); ``poses``, ``scripting`` and ``mjcf`` hold
+the maths, waypoint sampling and MJCF snippets both use. ``docs/applications.md`` says how to add a
+cell: write its package and list it in ``APPLICATIONS`` below.
+
+Importing this package registers the cells' scenes ("assembly", "bin_sorting") with the scene
+registry of ``gtn_torch.backends.mujoco.scene`` (used by the render tool).
 """
 
 from __future__ import annotations
@@ -10,9 +15,8 @@ from collections.abc import Mapping
 from typing import Any
 
 from gtn_torch.backends.application import Application, TaskFailedError
-from gtn_torch.backends.mujoco.apps import assembly as _assembly
-from gtn_torch.backends.mujoco.apps import bin_sorting as _bin_sorting
 from gtn_torch.backends.mujoco.apps.assembly import Assembly
+from gtn_torch.backends.mujoco.apps.base import CellApplication
 from gtn_torch.backends.mujoco.apps.bin_sorting import BinSorting
 from gtn_torch.errors import GtnInputError
 
@@ -35,10 +39,13 @@ def _register_scenes() -> None:
         from gtn_torch.backends.mujoco.scene import register_scene
     except ImportError:  # the scene module is optional for the pure logic
         return
-    register_scene("assembly", _assembly.scene_spec)
-    register_scene("bin_sorting", _bin_sorting.scene_spec)
+    for name, cls in APPLICATIONS.items():
+        if issubclass(cls, CellApplication):
+            register_scene(name, cls.scene_spec)
 
 
 _register_scenes()
 
-__all__ = ["APPLICATIONS", "Application", "Assembly", "BinSorting", "TaskFailedError", "make_application"]
+__all__ = [
+    "APPLICATIONS", "Application", "Assembly", "BinSorting", "CellApplication", "TaskFailedError", "make_application",
+]

@@ -1,0 +1,215 @@
+"""The shared base of the MuJoCo cells: ``CellApplication`` (the skeleton every cell fills in) and
+``CellBackend`` (the generic MuJoCo backend plus the cell's perception).
+
+A cell is a package ``apps/<cell>/`` whose modules each hold one concern (see ``docs/applications.md``):
+
+    scene.py       the layout (fixture poses, sizes, the robot's home) and the MJCF of the world
+    perception.py  what the cell sees: classifications of object poses and the facts it reports
+    instances.py   the problem distribution: default params, their validation, the sampler
+    success.py     the tolerances, the success test, the failure test, the effect test of each skill
+    rules.py       the ground-truth operator: the decision table (next skill and branch)
+    skills.py      the skill library (``SkillSpec``s) and the scripted demonstrator's waypoints
+    describe.py    the operator console's words about a state and the skills
+    app.py         the ``Application`` subclass that ties them together on ``CellApplication``
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from gtn_torch.backends.application import Application, TaskFailedError
+from gtn_torch.backends.base import Backend, ExecutionOutcome, ReferenceTrajectory, TaskInstance
+from gtn_torch.backends.mujoco.apps.poses import to_np
+from gtn_torch.backends.mujoco.apps.scripting import Variation, Waypoint, waypoints_to_reference
+from gtn_torch.errors import GtnInputError
+from gtn_torch.skills.spec import SkillSpec
+from gtn_torch.state import State
+
+if TYPE_CHECKING:
+    from gtn_torch.backends.mujoco.scene import SceneSpec
+
+
+class CellApplication(Application):
+    """An ``Application`` on a MuJoCo cell with one free workpiece, built from the cell's modules.
+
+    What the two cells share lives here: the skill library built once per instance, the guard of the
+    operator (solved -> None, failed -> ``TaskFailedError``), the skill check before an effect test or a
+    scripted execution, the demonstrator's variation and waypoint sampling, and the backend (the scene
+    plus ``CellBackend`` reporting the fixtures and the cell's facts). A cell supplies:
+
+    * ``workpiece``: the free object's name (``"cap"``, ``"box"``), named in errors;
+    * ``skill_specs()``, ``fixture_poses()``, ``scene_spec()``, ``perceive(...)``;
+    * ``next_skill(state, goal)``: the decision table, for a state that is neither solved nor failed;
+    * ``effect_reached(skill, branch, before, after)``: the effect test of a checked ``(skill, branch)``;
+    * ``script(skill, branch, state, goal, variation)``: the demonstrator's waypoints;
+    * and the ``Application`` members ``default_params``, ``tolerances``, ``sample_instance``,
+      ``is_solved``, ``is_failed``, ``describe``, ``describe_skills``.
+    """
+
+    #: the free object the skills act on.
+    workpiece: str = ""
+
+    def __init__(self, params: Mapping[str, Any] | None = None) -> None:
+        super().__init__(params)
+        self._skills = self.skill_specs()
+
+    # -- what a cell supplies ---------------------------------------------------------------------------
+    @staticmethod
+    @abc.abstractmethod
+    def skill_specs() -> dict[str, SkillSpec]:
+        """Skill name -> ``SkillSpec``, in the order skills are listed and demonstrated."""
+
+    @staticmethod
+    @abc.abstractmethod
+    def fixture_poses() -> dict[str, np.ndarray]:
+        """Fixture name -> (7,) world pose: the fixed bodies reported in ``State.objects`` (skill frames)."""
+
+    @staticmethod
+    @abc.abstractmethod
+    def scene_spec() -> SceneSpec:
+        """The cell's ``SceneSpec`` (tool, world MJCF, physics options)."""
+
+    @abc.abstractmethod
+    def perceive(self, state: State, memory: dict, instance: TaskInstance | None) -> dict[str, Any]:
+        """The facts the cell reports for ``state``; ``memory`` latches facts until the next reset."""
+
+    @abc.abstractmethod
+    def next_skill(self, state: State, goal: State) -> tuple[str, str]:
+        """The decision table: the correct ``(skill, branch)`` for a state neither solved nor failed."""
+
+    @abc.abstractmethod
+    def effect_reached(self, skill: str, branch: str, before: State, after: State) -> bool:
+        """The effect test of ``(skill, branch)`` (already checked to exist)."""
+
+    @abc.abstractmethod
+    def script(self, skill: str, branch: str, state: State, goal: State, v: Variation) -> list[Waypoint]:
+        """The scripted demonstrator's waypoints for ``(skill, branch)`` from ``state``, varied by ``v``."""
+
+    # -- the Application interface, shared --------------------------------------------------------------
+    @property
+    def skills(self) -> dict[str, SkillSpec]:
+        return dict(self._skills)
+
+    def expert_decision(self, state: State, goal: State) -> tuple[str, str] | None:
+        if self.is_solved(state, goal):
+            return None
+        if self.is_failed(state, goal):
+            where = to_np(state.object_pose(self.workpiece)).round(3)
+            raise TaskFailedError(f"{self.name}: no skill recovers the {self.workpiece} at {where}")
+        return self.next_skill(state, goal)
+
+    def skill_effect_reached(self, skill: str, branch: str, before: State, after: State) -> bool:
+        self.check_skill(skill, branch)
+        return self.effect_reached(skill, branch, before, after)
+
+    def expert_reference(
+        self, skill: str, branch: str, state: State, goal: State, rng: np.random.Generator | None = None
+    ) -> ReferenceTrajectory:
+        self.check_skill(skill, branch)
+        v = Variation(rng)
+        wps = self.script(skill, branch, state, goal, v)
+        return waypoints_to_reference(to_np(state.ee_pose), state.gripper, wps)
+
+    def make_backend(self) -> Backend:
+        from gtn_torch.backends.mujoco.backend import MujocoBackend
+
+        inner = MujocoBackend(self.scene_spec())
+        return CellBackend(inner, fixtures=tuple(self.fixture_poses()), perceive=self.perceive)
+
+
+class CellBackend(Backend):
+    """The generic MuJoCo backend plus the application's perception.
+
+    Adds to every observed state (a) the poses of named fixed bodies (``fixtures``: the peg, the
+    pallet, ... appear in ``State.objects`` so skills can use them as frames) and (b) the facts of
+    ``perceive(state, memory, instance)``. ``memory`` is a dict the perception may latch facts in
+    (e.g. "scanned"); it is cleared by ``reset`` and part of ``save_state``.
+
+    Args:
+        inner: a ``MujocoBackend``.
+        fixtures: names of bodies (any, also fixed) whose world poses are reported.
+        perceive: ``(state, memory, instance) -> facts``; it may update ``memory``.
+    """
+
+    def __init__(
+        self,
+        inner: Backend,
+        fixtures: Sequence[str],
+        perceive: Callable[[State, dict, TaskInstance | None], Mapping[str, Any]],
+    ) -> None:
+        self.inner = inner
+        self.fixtures = tuple(fixtures)
+        self.perceive = perceive
+        self.memory: dict[str, Any] = {}
+        self.instance: TaskInstance | None = None
+
+    # the generic backend's model/data, for tests and renders
+    @property
+    def model(self):
+        return self.inner.model
+
+    @property
+    def data(self):
+        return self.inner.data
+
+    def _fixture_poses(self) -> dict[str, torch.Tensor]:
+        import mujoco
+
+        out = {}
+        m, d = self.inner.model, self.inner.data
+        for name in self.fixtures:
+            bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+            if bid < 0:
+                raise GtnInputError(f"CellBackend: the model has no fixture body {name!r}")
+            out[name] = torch.tensor(np.concatenate([d.xpos[bid], d.xquat[bid]]), dtype=torch.float64)
+        return out
+
+    def _augment(self, state: State) -> State:
+        objects = dict(state.objects)
+        objects.update(self._fixture_poses())
+        raw = State(ee_pose=state.ee_pose, gripper=state.gripper, objects=objects, facts=dict(state.facts))
+        facts = dict(state.facts)
+        facts.update(self.perceive(raw, self.memory, self.instance))
+        return State(ee_pose=state.ee_pose, gripper=state.gripper, objects=objects, facts=facts)
+
+    def observe(self) -> State:
+        return self._augment(self.inner.observe())
+
+    def execute(self, reference: ReferenceTrajectory) -> ExecutionOutcome:
+        outcome = self.inner.execute(reference)
+        outcome.final_state = self._augment(outcome.final_state)
+        return outcome
+
+    def reset(self, instance: TaskInstance) -> State:
+        self.memory = {}
+        self.instance = instance
+        # the generic backend lays out free bodies only; fixtures are part of the model
+        free = {k: v for k, v in instance.initial.objects.items() if k not in self.fixtures}
+        inner_instance = TaskInstance(
+            initial=State(
+                ee_pose=instance.initial.ee_pose,
+                gripper=instance.initial.gripper,
+                objects=free,
+                facts=instance.initial.facts,
+            ),
+            goal=instance.goal,
+            seed=instance.seed,
+            info=instance.info,
+        )
+        return self._augment(self.inner.reset(inner_instance))
+
+    def save_state(self) -> Any:
+        return (self.inner.save_state(), dict(self.memory), self.instance)
+
+    def restore_state(self, snapshot: Any) -> None:
+        inner, memory, instance = snapshot
+        self.inner.restore_state(inner)
+        self.memory = dict(memory)
+        self.instance = instance
+
+
