@@ -11,7 +11,7 @@ from gtn_torch.backends.application import TaskFailedError
 from gtn_torch.backends.mujoco.apps import Assembly, BinSorting, make_application
 from gtn_torch.backends.mujoco.apps import assembly as asm
 from gtn_torch.backends.mujoco.apps import bin_sorting as bs
-from gtn_torch.backends.mujoco.apps.common import compose, inverse, pose, state_from, tool_down
+from gtn_torch.backends.mujoco.apps.poses import compose, inverse, pose, state_from, tool_down
 from gtn_torch.errors import GtnInputError
 
 
