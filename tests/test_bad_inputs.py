@@ -121,7 +121,7 @@ def test_bad_config_is_refused_naming_the_key(overrides, key):
         ["method=tph", "experiment=smoke"],
         ["operator=noisy"],
         ["coordinator.novelty_threshold=null"],
-        ["selector/edge=bayesian", "selector/branch=bayesian"],
+        ["selector/edge=logistic", "selector/branch=logistic", "coordinator.novelty_threshold=3.0"],
         ["coordinator.confirm_below=0.3", "loop.test_mode=assisted"],
     ],
 )
@@ -152,7 +152,7 @@ CONTRADICTIONS = [
     (["method=ful"], "ful"),
     (["features=logmap"], "features"),
     (["selector/branch=precondition"], "selector.branch"),
-    (["selector/edge=bayesian"], "selector.edge"),
+    (["selector/edge=logistic"], "selector.edge"),
     (["skills.demo_seed=5"], "skills.demo_seed is 2.*= 5"),
     (["skills.demos_per_branch=3"], "skills.demos_per_branch is 2.*= 3"),
     (["coordinator.rho_edge=0.5"], "coordinator.rho_edge is 0.8.*= 0.5"),

@@ -334,10 +334,11 @@ def test_bayesian_config_builds_gtn_edge_selectors_with_named_blocks(tmp_path):
     from gtn_torch.skills.spec import SkillSpec
     from gtn_torch.state import State
 
-    cfg = yaml.safe_load(open("configs/selector/bayesian.yaml"))
+    branch_cfg = yaml.safe_load(open("configs/selector/branch/bayesian.yaml"))
+    edge_cfg = yaml.safe_load(open("configs/selector/edge/bayesian.yaml"))
     skills = {"pick": SkillSpec("pick", ("cap",), ("a", "b")), "drop": SkillSpec("drop", ("cap", "bin"))}
     feat = EdgeFeature.for_skills(skills, facts={"standing": "bool"})
-    gtn = GeometricTaskNetwork(feat, selector_params=cfg["edge_params"])
+    gtn = GeometricTaskNetwork(feat, selector_type=edge_cfg["selector_type"], selector_params=edge_cfg["params"])
     assert gtn.selector_type == "BayesianLogisticSelector" and "selector_type" not in gtn.selector_params
     rng = np.random.default_rng(0)
 
@@ -357,5 +358,5 @@ def test_bayesian_config_builds_gtn_edge_selectors_with_named_blocks(tmp_path):
     again = GeometricTaskNetwork.load(path)
     h = gtn.edge_feature("start", state(0.02), goal)
     assert again.selector("start").proba_dict(h) == sel.proba_dict(h)
-    branch = bayesian_selector_factory(**{k: v for k, v in cfg["branch"].items() if not k.startswith("_")})
+    branch = bayesian_selector_factory(**{k: v for k, v in branch_cfg.items() if not k.startswith("_")})
     assert branch(skills["pick"]).classes == ["a", "b"] and branch(skills["pick"]).open_set is False
