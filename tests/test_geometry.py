@@ -23,6 +23,7 @@ from gtn_torch.geometry import (
     pose_inverse,
     pose_to_matrix,
     quat_angle,
+    quat_apply,
     quat_canonical,
     quat_conjugate,
     quat_exp,
@@ -77,6 +78,38 @@ def test_multiply_matrix_and_inverse_match_scipy():
     )
     assert torch.allclose(quat_inverse(2.0 * a), quat_conjugate(a) / 2.0)
     assert (quat_canonical(-a)[:, 0] >= 0).all() and same_rotation(quat_canonical(-a), a)
+
+
+def test_pure_torch_conversions_match_scipy_on_every_branch():
+    """matrix_to_quat picks one of four candidates (largest of w, x, y, z); rotations near 180 degrees about
+    each axis exercise every one. quat_apply broadcasts like quat_multiply."""
+    axes = torch.eye(3, dtype=f64)
+    near_pi = torch.cat([axes * (math.pi - 1e-3), (axes + 0.01) * 3.1, torch.zeros(1, 3, dtype=f64)])
+    rv = torch.cat([torch.from_numpy(Rotation.random(200, random_state=5).as_rotvec()), near_pi])
+    q = torch.from_numpy(Rotation.from_rotvec(rv.numpy()).as_quat(scalar_first=True))
+    Rm = torch.from_numpy(Rotation.from_rotvec(rv.numpy()).as_matrix())
+    picked = torch.stack([q[:, 0].abs(), *q[:, 1:].abs().unbind(-1)], -1).argmax(-1)
+    assert set(picked.tolist()) == {0, 1, 2, 3}
+    torch.testing.assert_close(quat_to_matrix(q), Rm, atol=1e-14, rtol=0)
+    torch.testing.assert_close(quat_to_matrix(3.0 * q), Rm, atol=1e-14, rtol=0)  # scale invariant
+    got = matrix_to_quat(Rm)
+    assert (got[:, 0] >= 0).all() and same_rotation(got, q, atol=1e-13)
+    v = torch.randn(7, 1, 3, dtype=f64, generator=torch.Generator().manual_seed(0))
+    ref = Rotation.from_quat(q[:5].numpy(), scalar_first=True).apply
+    out = quat_apply(q[:5], v)  # (7, 5, 3)
+    assert out.shape == (7, 5, 3)
+    for i in range(7):
+        np.testing.assert_allclose(out[i].numpy(), ref(v[i].expand(5, 3).numpy()), atol=1e-14)
+    with pytest.raises(GtnInputError, match=r"R: expected shape \(\.\.\., 3, 3\)"):
+        matrix_to_quat(torch.eye(4, dtype=f64))
+    with pytest.raises(GtnInputError, match=r"v: expected shape \(\.\.\., 3\)"):
+        quat_apply(q[:2], torch.zeros(2, 4, dtype=f64))
+    # gradients of the conversions agree with finite differences
+    qq = q[:3].clone().requires_grad_()
+    assert torch.autograd.gradcheck(lambda a: quat_apply(a / a.norm(dim=-1, keepdim=True), v[0]), (qq,))
+    assert torch.autograd.gradcheck(quat_to_matrix, (qq,))
+    Rg = Rm[:4].clone().requires_grad_()
+    assert torch.autograd.gradcheck(matrix_to_quat, (Rg,))
 
 
 def test_log_matches_scipy_rotvec_and_is_sign_invariant():

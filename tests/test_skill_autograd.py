@@ -22,11 +22,11 @@ def test_public_api_and_module():
     assert issubclass(skills.TPHSMM, torch.nn.Module)
 
 
-def test_skill_packages_do_not_import_backends_hydra_or_lightning():
+def test_pure_torch_packages_import_no_backends_simulator_plotting_hydra_or_lightning():
     code = (
-        "import sys, gtn_torch.skills, gtn_torch.selectors, gtn_torch.control, gtn_torch.geometry\n"
-        "bad = [m for m in sys.modules if m.split('.')[0] in ('hydra', 'lightning', 'pytorch_lightning')"
-        " or m.startswith('gtn_torch.backends')]\n"
+        "import sys, gtn_torch.skills, gtn_torch.selectors, gtn_torch.control, gtn_torch.geometry, gtn_torch.features\n"
+        "heavy = ('hydra', 'lightning', 'pytorch_lightning', 'mujoco', 'matplotlib', 'pytorch_kinematics')\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in heavy or m.startswith('gtn_torch.backends')]\n"
         "print(bad)\n"
         "sys.exit(1 if bad else 0)\n"
     )

@@ -46,15 +46,9 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
-from pytorch_kinematics.transforms import (
-    quaternion_apply,
-    quaternion_invert,
-    quaternion_raw_multiply,
-    quaternion_to_axis_angle,
-    standardize_quaternion,
-)
 
 from gtn_torch.errors import GtnInputError
+from gtn_torch.geometry.quaternion import quat_apply, quat_canonical, quat_conjugate, quat_log, quat_multiply
 from gtn_torch.geometry.symmetry import canonical_symmetric_pose
 from gtn_torch.skills.spec import SYMMETRY_GROUPS, SkillSpec
 from gtn_torch.state import State
@@ -70,10 +64,10 @@ def _check_rotation(rotation: str) -> str:
 
 def encode_rotation(q: torch.Tensor, rotation: str) -> torch.Tensor:
     """Encode unit quaternions ``q: (..., 4)`` wxyz as ``(..., 4)`` (``w >= 0``) or ``(..., 3)`` log-map."""
-    q = standardize_quaternion(q / q.norm(dim=-1, keepdim=True))
+    q = quat_canonical(q / q.norm(dim=-1, keepdim=True))
     if rotation == "quat":
         return q
-    return quaternion_to_axis_angle(q)
+    return quat_log(q)
 
 
 def relative_pose(pose_i: torch.Tensor, pose_j: torch.Tensor, rotation: str = "quat") -> torch.Tensor:
@@ -85,9 +79,9 @@ def relative_pose(pose_i: torch.Tensor, pose_j: torch.Tensor, rotation: str = "q
     Returns:
         (..., 7) ``[R_i^T (p_j - p_i), q_i^* ⊗ q_j]`` (w >= 0) or (..., 6) with the log-map.
     """
-    qi_inv = quaternion_invert(pose_i[..., 3:])
-    b = quaternion_apply(qi_inv, pose_j[..., :3] - pose_i[..., :3])
-    q = quaternion_raw_multiply(qi_inv, pose_j[..., 3:])
+    qi_inv = quat_conjugate(pose_i[..., 3:])
+    b = quat_apply(qi_inv, pose_j[..., :3] - pose_i[..., :3])
+    q = quat_multiply(qi_inv, pose_j[..., 3:])
     return torch.cat([b, encode_rotation(q, rotation)], dim=-1)
 
 
@@ -118,7 +112,7 @@ def chain_transform(
     out = relative_pose(pose_i, pose_j, rotation)
     if _check_chain_translation(translation) == "in_prev":
         return out
-    b = quaternion_apply(quaternion_invert(pose_j[..., 3:]), pose_i[..., :3] - pose_j[..., :3])
+    b = quat_apply(quat_conjugate(pose_j[..., 3:]), pose_i[..., :3] - pose_j[..., :3])
     return torch.cat([b, out[..., 3:]], dim=-1)
 
 
@@ -147,7 +141,7 @@ def pairwise_positions(poses: torch.Tensor, fold: bool = False) -> torch.Tensor:
     j, i = torch.meshgrid(torch.arange(P), torch.arange(P), indexing="ij")
     keep = (i != j).reshape(-1)
     i, j = i.reshape(-1)[keep], j.reshape(-1)[keep]
-    b = quaternion_apply(quaternion_invert(poses[j, 3:]), poses[i, :3] - poses[j, :3]).reshape(-1)
+    b = quat_apply(quat_conjugate(poses[j, 3:]), poses[i, :3] - poses[j, :3]).reshape(-1)
     return torch.cat([b, b.abs()]) if fold else b
 
 
@@ -469,7 +463,7 @@ class EdgeFeature(FeatureExtractor):
     def _to_goal(self, pose_t: torch.Tensor, pose_g: torch.Tensor) -> torch.Tensor:
         if self.translation == "body":
             return relative_pose(pose_t, pose_g, self.rotation)
-        q = quaternion_raw_multiply(quaternion_invert(pose_t[..., 3:]), pose_g[..., 3:])
+        q = quat_multiply(quat_conjugate(pose_t[..., 3:]), pose_g[..., 3:])
         return torch.cat([pose_g[..., :3] - pose_t[..., :3], encode_rotation(q, self.rotation)], dim=-1)
 
     def __call__(

@@ -1,8 +1,9 @@
 """Unit quaternions (``wxyz``) and the S^3 tangent space in the body convention.
 
-Everything is batched over leading dimensions ``(...)`` and float64-friendly. Products, conjugates and
-matrices come from ``pytorch_kinematics.transforms``; this module adds the exp map (with a Taylor branch at zero
-rotation, where pytorch_kinematics' axis-angle conversion has a NaN gradient),
+Everything is batched over leading dimensions ``(...)`` and float64-friendly. Pure torch: products,
+rotation of vectors and matrix conversions are written here (a few lines each, tested against scipy's
+``Rotation``) rather than taken from ``pytorch_kinematics``, whose package import loads MuJoCo and matplotlib.
+The exp map has a Taylor branch at zero rotation (finite gradient there); the module also holds
 validation, sign handling, the body-convention log/exp maps, the right Jacobian of SO(3) and the
 weighted Karcher mean.
 
@@ -14,13 +15,6 @@ rotation; the log map always returns the shortest rotation (angle in [0, pi]).
 from __future__ import annotations
 
 import torch
-from pytorch_kinematics.transforms import (
-    matrix_to_quaternion,
-    quaternion_apply,
-    quaternion_raw_multiply,
-    quaternion_to_matrix,
-    standardize_quaternion,
-)
 
 from gtn_torch.errors import GtnInputError
 
@@ -53,7 +47,17 @@ def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
     The sign is left as it comes (no ``w >= 0`` standardisation) so trajectories stay continuous.
     """
-    return quaternion_raw_multiply(a, b)
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack(
+        (
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ),
+        -1,
+    )
 
 
 def quat_conjugate(q: torch.Tensor) -> torch.Tensor:
@@ -68,7 +72,7 @@ def quat_inverse(q: torch.Tensor) -> torch.Tensor:
 
 def quat_canonical(q: torch.Tensor) -> torch.Tensor:
     """Choose the sign with ``w >= 0``; q: (..., 4) -> (..., 4)."""
-    return standardize_quaternion(q)
+    return torch.where(q[..., :1] < 0, -q, q)
 
 
 def quat_identity(*batch: int, dtype=torch.float64, device=None) -> torch.Tensor:
@@ -111,18 +115,71 @@ def quat_normalize(q, name: str = "q", tol: float = UNIT_TOL) -> torch.Tensor:
 
 
 def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
-    """Rotation matrices; q: (..., 4) -> (..., 3, 3)."""
-    return quaternion_to_matrix(q)
+    """Rotation matrices; q: (..., 4) -> (..., 3, 3) (a non-unit ``q`` gives the rotation of ``q / |q|``)."""
+    w, x, y, z = q.unbind(-1)
+    s = 2.0 / (q * q).sum(-1)
+    m = torch.stack(
+        (
+            1 - s * (y * y + z * z),
+            s * (x * y - z * w),
+            s * (x * z + y * w),
+            s * (x * y + z * w),
+            1 - s * (x * x + z * z),
+            s * (y * z - x * w),
+            s * (x * z - y * w),
+            s * (y * z + x * w),
+            1 - s * (x * x + y * y),
+        ),
+        -1,
+    )
+    return m.reshape(q.shape[:-1] + (3, 3))
 
 
 def matrix_to_quat(R: torch.Tensor) -> torch.Tensor:
-    """Quaternions with ``w >= 0``; R: (..., 3, 3) -> (..., 4)."""
-    return quat_canonical(matrix_to_quaternion(R))
+    """Quaternions with ``w >= 0``; R: (..., 3, 3) -> (..., 4).
+
+    Shepperd's method: four candidate quaternions, each scaled by one of ``4 w^2, 4 x^2, 4 y^2, 4 z^2``
+    (from the trace and diagonal); the one with the largest denominator is well conditioned and picked.
+    """
+    if R.shape[-2:] != (3, 3):
+        raise GtnInputError(f"R: expected shape (..., 3, 3), got {tuple(R.shape)}")
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = R.reshape(R.shape[:-2] + (9,)).unbind(-1)
+    q_abs = torch.stack(
+        (1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22), -1
+    ).clamp_min(0.0).sqrt()  # (..., 4): 2|w|, 2|x|, 2|y|, 2|z|
+    cand = torch.stack(
+        (
+            torch.stack((q_abs[..., 0] ** 2, m21 - m12, m02 - m20, m10 - m01), -1),
+            torch.stack((m21 - m12, q_abs[..., 1] ** 2, m10 + m01, m02 + m20), -1),
+            torch.stack((m02 - m20, m10 + m01, q_abs[..., 2] ** 2, m12 + m21), -1),
+            torch.stack((m10 - m01, m20 + m02, m21 + m12, q_abs[..., 3] ** 2), -1),
+        ),
+        -2,
+    )  # row i: the quaternion times 4 |q_i|
+    # The floor only guards the division for rows that are not picked (the picked one has q_abs >= 1).
+    cand = cand / (2.0 * q_abs[..., None].clamp_min(0.1))
+    idx = q_abs.argmax(-1)[..., None, None].expand(*q_abs.shape[:-1], 1, 4)
+    return quat_canonical(cand.gather(-2, idx).squeeze(-2))
 
 
 def quat_apply(q: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Rotate vectors: ``R(q) v``; q: (..., 4), v: (..., 3) -> (..., 3)."""
-    return quaternion_apply(q, v)
+    """Rotate vectors: ``R(q) v``; q: (..., 4) unit, v: (..., 3) -> (..., 3) (broadcast).
+
+    ``v + w t + u x t`` with ``u`` the vector part and ``t = 2 u x v``: two cross products instead of two
+    quaternion products.
+    """
+    if v.shape[-1] != 3:
+        raise GtnInputError(f"v: expected shape (..., 3), got {tuple(v.shape)}")
+    u = q[..., 1:]
+    t = 2.0 * _cross(u, v)
+    return v + q[..., :1] * t + _cross(u, t)
+
+
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a x b`` with full broadcasting (``torch.linalg.cross`` needs equal ranks); (..., 3) -> (..., 3)."""
+    ax, ay, az = a.unbind(-1)
+    bx, by, bz = b.unbind(-1)
+    return torch.stack((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx), -1)
 
 
 # Below this rotation angle (rad) exp / log use Taylor series: exact to float64 precision there, and the
