@@ -1,0 +1,161 @@
+"""The compiled double-integrator LQR kernel (``di_lqr_kernel.c``): build once, cache, load with ctypes.
+
+Why C and ctypes rather than ``torch.utils.cpp_extension``: the kernel needs no torch headers, so the system
+C compiler builds it in about a second (a torch extension spends tens of seconds on its headers alone), and
+loading it needs nothing beyond the standard library. The shared object is cached under
+``$GTN_KERNEL_CACHE`` (default ``$XDG_CACHE_HOME/gtn_torch`` or ``~/.cache/gtn_torch``), keyed by the source,
+the compiler, its flags and the CPU's instruction-set flags (the build is ``-march=native``).
+
+When no compiler is found, the build fails, or ``GTN_NATIVE=0`` is set, :func:`kernel` returns ``None`` and
+the callers use their pure-torch paths (same recursion, same results to rounding). Pure torch, no MuJoCo.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import torch
+
+__all__ = ["available", "check_symmetric_native", "di_lqr", "kernel"]
+
+_SOURCE = Path(__file__).with_name("di_lqr_kernel.c")
+_FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-shared", "-fPIC", "-std=gnu11")
+# The kernel keeps one step's means on the stack (vd m[64]) and its check a 64 x 64 factor.
+MAX_DIM = 64
+_state: dict = {}
+
+
+def _cache_dir() -> Path:
+    if os.environ.get("GTN_KERNEL_CACHE"):
+        return Path(os.environ["GTN_KERNEL_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "gtn_torch"
+
+
+def _cpu_flags() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("flags", "Features")):
+                return line
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _build() -> ctypes.CDLL | None:
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc") or shutil.which("clang")
+    if cc is None:
+        return None
+    try:
+        version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    src = _SOURCE.read_bytes()
+    key = hashlib.sha256(
+        b"\0".join([src, cc.encode(), version.encode(), " ".join(_FLAGS).encode(), _cpu_flags().encode()])
+    ).hexdigest()[:16]
+    out = _cache_dir() / f"di_lqr_{platform.machine()}_{key}.so"
+    if not out.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
+        os.close(fd)
+        try:
+            res = subprocess.run(
+                [cc, *_FLAGS, str(_SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True, timeout=120
+            )
+            if res.returncode != 0:
+                warnings.warn(
+                    f"gtn_torch: building the LQR kernel with {cc} failed; using the pure-torch path:\n"
+                    f"{res.stderr[-2000:]}",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+                return None
+            os.replace(tmp, out)  # atomic: concurrent builders never load a half-written file
+        except (OSError, subprocess.SubprocessError):
+            return None
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    try:
+        lib = ctypes.CDLL(str(out))
+    except OSError:
+        return None
+    i64, f64p, dbl = ctypes.c_int64, ctypes.POINTER(ctypes.c_double), ctypes.c_double
+    lib.gtn_di_lqr.restype = ctypes.c_int
+    lib.gtn_di_lqr.argtypes = [i64, i64, i64, f64p, f64p, f64p, dbl, dbl, dbl, f64p, f64p, f64p,
+                               ctypes.POINTER(i64)]  # fmt: skip
+    lib.gtn_check_symmetric.restype = ctypes.c_int
+    lib.gtn_check_symmetric.argtypes = [i64, i64, f64p, i64, dbl, ctypes.c_int, ctypes.POINTER(ctypes.c_uint8), f64p]
+    return lib
+
+
+def kernel() -> ctypes.CDLL | None:
+    """The loaded kernel library, built on first use; ``None`` where unavailable (see the module docstring)."""
+    if "lib" not in _state:
+        _state["lib"] = None if os.environ.get("GTN_NATIVE", "1") == "0" else _build()
+    return _state["lib"]
+
+
+def available() -> bool:
+    """Whether the compiled kernel can be used on this machine."""
+    return kernel() is not None
+
+
+def _ptr(t: torch.Tensor):
+    return ctypes.cast(t.data_ptr(), ctypes.POINTER(ctypes.c_double))
+
+
+def di_lqr(
+    W: torch.Tensor, mu: torch.Tensor, x0: torch.Tensor, dt: float, r: float, vel_weight: float, gains: bool
+):
+    """Run the kernel on CPU float64 inputs ``W (N, T, d, d)``, ``mu (N, T, d)``, ``x0 (N, 2d)`` (no grad).
+
+    Returns ``(X (N, T, 2d), U (N, T-1, d), Kb (N, T-1, d, 2d+1) or None, bad)``: ``bad`` is the index of a
+    problem whose ``R + B^T P B`` is not positive definite, or ``None``.
+    """
+    lib = kernel()
+    if lib is None:
+        raise RuntimeError("gtn_torch: the native LQR kernel is not available")
+    N, T, d, _ = W.shape
+    n = 2 * d
+    W, mu, x0 = (v.detach().contiguous() for v in (W, mu, x0))
+    X = torch.empty(N, T, n, dtype=torch.float64)
+    U = torch.empty(N, T - 1, d, dtype=torch.float64)
+    Kb = torch.empty(N, T - 1, d, n + 1, dtype=torch.float64) if gains else None
+    bad = ctypes.c_int64(-1)
+    kp = _ptr(Kb) if gains else ctypes.POINTER(ctypes.c_double)()
+    rc = lib.gtn_di_lqr(N, T, d, _ptr(W), _ptr(mu), _ptr(x0), dt, r, vel_weight, _ptr(X), _ptr(U), kp, bad)
+    if rc < 0:
+        raise MemoryError("gtn_torch: the native LQR kernel could not allocate its scratch buffer")
+    return X, U, Kb, (int(bad.value) if rc == 1 else None)
+
+
+def check_symmetric_native(M: torch.Tensor, chunk: int, rtol: float, definite: str | None):
+    """The scan of :func:`gtn_torch.control.riccati.check_symmetric` on CPU float64 ``M (..., k, k)``.
+
+    Returns ``("ok", None)``, ``("asym", tol)`` or ``("chol", bad)`` with ``bad`` a ``(nmat,)`` bool tensor of
+    the matrices whose Cholesky of ``M + shift I`` failed.
+    """
+    lib = kernel()
+    k = M.shape[-1]
+    flat = M.detach().reshape(-1, k, k).contiguous()
+    bad = torch.zeros(flat.shape[0], dtype=torch.uint8)
+    tol = ctypes.c_double(0.0)
+    code = {None: 0, "semi": 1, "strict": 2}[definite]
+    rc = lib.gtn_check_symmetric(
+        flat.shape[0], k, _ptr(flat), chunk, rtol, code, ctypes.cast(bad.data_ptr(), ctypes.POINTER(ctypes.c_uint8)), tol
+    )
+    if rc == 1:
+        return "asym", tol.value
+    if rc == 2:
+        return "chol", bad.bool()
+    return "ok", None
