@@ -179,6 +179,7 @@ def test_gradcheck_track_gaussians():
 
 
 # ---------------------------------------------------------------------------- fast no-grad backends
+from gtn_torch.control import native  # noqa: E402
 from gtn_torch.control.lqr import NUMPY_MAX_BATCH, track_precisions  # noqa: E402
 
 
@@ -203,7 +204,7 @@ def test_backends_agree_and_match_least_squares(vel_weight):
     d, T, dt, r = 3, 9, 0.05, 1e-2
     mu, Sigma, x0 = _gaussian_problem(gen, (2, 3), T, d)
     ref = track_gaussians(mu, Sigma, x0, dt, r, vel_weight, backend="autograd")
-    for backend in ("torch", "numpy", "auto"):
+    for backend in ("torch", "numpy", "native", "auto"):
         sol = track_gaussians(mu, Sigma, x0, dt, r, vel_weight, backend=backend)
         _assert_same_solution(sol, ref, 1e-9)
     A, B = double_integrator(d, dt)
@@ -226,7 +227,7 @@ def test_backends_agree_on_benchmark_sized_problem():
     d, T, dt, r = 6, 200, 0.01, 1e-4
     mu, Sigma, x0 = _gaussian_problem(gen, (3,), T, d, scale=0.01)
     ref = track_gaussians(mu, Sigma, x0, dt, r, backend="autograd")
-    for backend in ("torch", "numpy"):
+    for backend in ("torch", "numpy", "native"):
         _assert_same_solution(track_gaussians(mu, Sigma, x0, dt, r, backend=backend), ref, 1e-9)
     # and the generic homogeneous Riccati agrees on the trajectory (this problem is ill-conditioned,
     # cond ~ 1e8, so two different recursions agree to ~1e-8, not to 1e-12)
@@ -246,7 +247,7 @@ def test_piecewise_constant_covariances_deduplicated():
     comp = torch.sort(torch.randint(0, K, (T,), generator=gen)).values
     x0 = torch.zeros(d, dtype=f64)
     ref = track_gaussians(mu_k[comp], S_k[comp], x0, 0.02, 1e-3, backend="autograd")
-    for backend in ("torch", "numpy"):
+    for backend in ("torch", "numpy", "native"):
         _assert_same_solution(track_gaussians(mu_k[comp], S_k[comp], x0, 0.02, 1e-3, backend=backend), ref, 1e-9)
     # precisions given directly (invert K matrices, index by component) give the same solution
     W_k = torch.linalg.inv(S_k)
@@ -258,13 +259,10 @@ def test_auto_dispatch_and_gradients():
     d, T = 2, 6
     mu, Sigma, x0 = _gaussian_problem(gen, (NUMPY_MAX_BATCH + 1,), T, d)
     small = (mu[:1], Sigma[:1], x0[:1])
-    with torch.no_grad():
-        assert torch.equal(
-            track_gaussians(*small, 0.1, 0.1).x, track_gaussians(*small, 0.1, 0.1, backend="numpy").x
-        )
-        assert torch.equal(
-            track_gaussians(mu, Sigma, x0, 0.1, 0.1).x, track_gaussians(mu, Sigma, x0, 0.1, 0.1, backend="torch").x
-        )
+    with torch.no_grad():  # on the CPU without grad, "auto" is the compiled kernel (it builds here)
+        assert native.available()
+        for args in (small, (mu, Sigma, x0)):
+            assert torch.equal(track_gaussians(*args, 0.1, 0.1).x, track_gaussians(*args, 0.1, 0.1, backend="native").x)
     # an input that requires grad selects the autograd path; its gradient equals finite differences
     mu_g = mu[:1].clone().requires_grad_()
     sol = track_gaussians(mu_g, Sigma[:1], x0[:1], 0.1, 0.1)
@@ -291,7 +289,7 @@ def test_fast_paths_reject_bad_input():
     mu, Sigma, x0 = _gaussian_problem(gen, (6,), 5, 2)
     bad = Sigma.clone()
     bad[4, 2] = -bad[4, 2]
-    for backend in ("torch", "numpy"):
+    for backend in ("torch", "numpy", "native"):
         with pytest.raises(GtnInputError, match="Sigma_pos: not symmetric positive definite"):
             track_gaussians(mu, bad, x0, 0.1, 0.1, backend=backend)
     nan_mu = mu.clone()
@@ -359,7 +357,7 @@ def test_bad_weights_refused():
 
 
 # ---------------------------------------------------------------------------- velocity targets
-@pytest.mark.parametrize("backend", ["auto", "torch", "numpy"])
+@pytest.mark.parametrize("backend", ["auto", "torch", "numpy", "native"])
 def test_full_state_targets_match_least_squares(backend):
     """Gaussians over [position, velocity] (cross-covariances included) against the dense KKT solution."""
     gen = torch.Generator().manual_seed(31)
@@ -456,3 +454,110 @@ def test_vectorised_cholesky_check_matches_lapack(k):
     assert 100 < int(ref.sum()) < 2900
     assert torch.equal(cholesky_fails(M), ref)
     assert torch.equal(cholesky_fails(M.reshape(30, 100, k, k)), ref.reshape(30, 100))
+
+
+# ---------------------------------------------------------------------------- the compiled kernel
+@pytest.mark.parametrize("d", [1, 2, 3, 4, 6, 7])
+def test_native_kernel_matches_torch_paths_for_every_dimension(d):
+    """Specialised (d = 1, 2, 3, 6, 7) and generic (d = 4) builds, a batch that is not a multiple of the
+    8 SIMD lanes, broadcast weights, velocity weight: the same solution as the in-place torch and the
+    differentiable recursions, gains included."""
+    gen = torch.Generator().manual_seed(40 + d)
+    T, dt, r = 12, 0.02, 1e-3
+    mu, Sigma, x0 = _gaussian_problem(gen, (11,), T, d, scale=0.1)
+    W = torch.linalg.inv(Sigma)
+    for vw in (0.0, 0.4):
+        ref = track_precisions(mu, W, x0, dt, r, vw, backend="autograd")
+        _assert_same_solution(track_precisions(mu, W, x0, dt, r, vw, backend="native"), ref, 1e-9)
+        _assert_same_solution(track_precisions(mu, W, x0, dt, r, vw, backend="torch"), ref, 1e-9)
+    shared = track_precisions(mu[:3], W[0], x0[:3, :d], dt, r, backend="native")  # W (T, d, d) for all problems
+    _assert_same_solution(shared, track_precisions(mu[:3], W[0], x0[:3, :d], dt, r, backend="numpy"), 1e-9)
+
+
+def test_native_gains_are_lazy_and_refuse_modified_inputs():
+    gen = torch.Generator().manual_seed(50)
+    mu, Sigma, x0 = _gaussian_problem(gen, (9,), 10, 3)
+    W = torch.linalg.inv(Sigma)
+    ref = track_precisions(mu, W, x0, 0.05, 1e-2, backend="numpy")
+    sol = track_precisions(mu, W, x0, 0.05, 1e-2, backend="native")
+    assert "pending" in repr(sol)
+    _assert_same_solution(sol, ref, 1e-9)  # reading K computes the gains once
+    assert "pending" not in repr(sol) and sol.K is sol.K
+    with pytest.raises(AttributeError, match="read-only"):
+        sol.x = sol.u
+    # a contiguous input is kept by reference: an in-place change before K is read is refused ...
+    Wc = W.contiguous() if not W.is_contiguous() else W.clone()
+    later = track_precisions(mu, Wc, x0, 0.05, 1e-2, backend="native")
+    Wc.mul_(2.0)
+    with pytest.raises(RuntimeError, match="modified in place"):
+        _ = later.K
+    # ... a strided one (linalg.inv returns column-major batches) was copied, so its gains stay right
+    Wt = W.transpose(-1, -2).clone().transpose(-1, -2)
+    assert not Wt.is_contiguous()
+    copied = track_precisions(mu, Wt, x0, 0.05, 1e-2, backend="native")
+    Wt.mul_(2.0)
+    _assert_same_solution(copied, ref, 1e-9)
+    # inference tensors cannot be tracked, so the solve keeps a copy
+    with torch.inference_mode():
+        Wi, mui = W.clone(), mu.clone()
+        sol = track_precisions(mui, Wi, x0, 0.05, 1e-2, backend="native")
+        ref = track_precisions(mui, Wi, x0, 0.05, 1e-2, backend="numpy")
+        Wi.zero_()
+        _assert_same_solution(sol, ref, 1e-9)
+
+
+def test_fallback_when_the_kernel_is_unavailable(monkeypatch):
+    """Without the kernel (no compiler, GTN_NATIVE=0), "auto" runs the pure-torch paths to the same result,
+    and a forced "native" is refused by name."""
+    gen = torch.Generator().manual_seed(51)
+    mu, Sigma, x0 = _gaussian_problem(gen, (NUMPY_MAX_BATCH + 3,), 8, 2)
+    with_kernel = track_gaussians(mu, Sigma, x0, 0.05, 1e-2)
+    monkeypatch.setitem(native._state, "lib", None)
+    assert not native.available()
+    without = track_gaussians(mu, Sigma, x0, 0.05, 1e-2)
+    assert torch.equal(without.x, track_gaussians(mu, Sigma, x0, 0.05, 1e-2, backend="torch").x)
+    _assert_same_solution(without, with_kernel, 1e-9)
+    with pytest.raises(GtnInputError, match="'native' cannot run here"):
+        track_gaussians(mu, Sigma, x0, 0.05, 1e-2, backend="native")
+
+
+def test_native_and_torch_input_checks_agree(monkeypatch):
+    """The compiled symmetric / PSD scan against the torch one (riccati.check_symmetric's two paths): the same
+    verdicts and messages over chunks, including a singular PSD matrix, rounding-level asymmetry, an indefinite
+    matrix in the last chunk, and a negative eigenvalue within the tolerance before a real one."""
+    from gtn_torch.control import riccati
+
+    monkeypatch.setattr(riccati, "CHECK_CHUNK", 7)
+    gen = torch.Generator().manual_seed(52)
+    M = _spd(gen, 40, 6, 6, eps=0.0)
+    M[3] = 0.0
+    M[3, 0, 0] = 1.0  # PSD, singular
+    M[5, 0, 1] += 1e-14
+    cases = {"ok": M}
+    ind = M.clone()
+    ind[38] = torch.diag(torch.tensor([1.0, 2.0, -0.5, 1.0, 1.0, 1.0], dtype=f64))
+    cases["indefinite"] = ind
+    tiny = ind.clone()
+    tiny[9] = torch.diag(torch.tensor([1.0, -1e-12, 1.0, 1.0, 1.0, 1.0], dtype=f64))  # passes "semi" within tol
+    cases["tiny_then_indefinite"] = tiny
+    asym = M.clone()
+    asym[20, 4, 1] += 0.01
+    cases["asym"] = asym
+
+    def verdict(X, definite):
+        try:
+            riccati.check_symmetric("Q", X, definite=definite)
+            return "ok"
+        except GtnInputError as e:
+            return str(e)
+
+    for name, X in cases.items():
+        for definite in (None, "semi", "strict"):
+            got = verdict(X, definite)
+            with monkeypatch.context() as m:
+                m.setitem(native._state, "lib", None)
+                want = verdict(X, definite)
+            assert got == want, (name, definite)
+    assert verdict(cases["indefinite"], "semi").startswith("Q: expected symmetric positive semi-definite")
+    assert "eigenvalue -0.5" in verdict(cases["tiny_then_indefinite"], "semi")
+    assert verdict(cases["ok"], "semi") == "ok" and "definite" in verdict(cases["ok"], "strict")

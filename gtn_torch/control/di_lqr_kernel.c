@@ -29,10 +29,12 @@ static vd splat(double v) {
     return r;
 }
 
-/* Returns 0 on success, 1 when B'^T P B' + r / dt^2 I is not positive definite for some problem (its index in
- * *bad), -1 when scratch memory cannot be allocated. K may be NULL (gains not wanted). */
-int gtn_di_lqr(int64_t N, int64_t T, int64_t d, const double *W, const double *mu, const double *x0, double dt,
-               double r, double vel_weight, double *X, double *U, double *K, int64_t *bad) {
+/* The body is inlined into one copy per common dimension d (a compile-time constant there, so the small
+ * loops unroll) and one generic copy. */
+#define INLINE static inline __attribute__((always_inline))
+
+INLINE int di_lqr_body(const int64_t d, int64_t N, int64_t T, const double *W, const double *mu, const double *x0,
+                       double dt, double r, double vel_weight, double *X, double *U, double *K, int64_t *bad) {
     const int64_t n = 2 * d, nc = n + 1, dd = d * d;
     const double a = 0.5 * dt, c = 0.5 * dt * dt;
     const vd rs = splat(r / (dt * dt)), vdt = splat(dt), vdt2 = splat(dt * dt), va = splat(a);
@@ -212,57 +214,140 @@ int gtn_di_lqr(int64_t N, int64_t T, int64_t d, const double *W, const double *m
     return status;
 }
 
-/* The symmetric / PSD check of riccati.check_symmetric on nmat matrices M (nmat, k, k), in chunks of `chunk`
- * matrices with tolerance rtol * max(max |entry| of the chunk, 1e-300). Returns 0 when all pass, 1 when a chunk
- * holds an asymmetric matrix (its tolerance in *tol_out), 2 when a Cholesky of M + shift I fails for some
- * matrices (flagged in bad[]; shift = tol for definite = 1 "semi", 0 for definite = 2 "strict"). definite = 0
- * checks symmetry only. Only the lower triangle enters the Cholesky, as in riccati.cholesky_fails. */
-int gtn_check_symmetric(int64_t nmat, int64_t k, const double *M, int64_t chunk, double rtol, int definite,
-                        uint8_t *bad, double *tol_out) {
+/* Returns 0 on success, 1 when B'^T P B' + r / dt^2 I is not positive definite for some problem (its index in
+ * *bad), -1 when scratch memory cannot be allocated or d > 64. K may be NULL (gains not wanted). */
+int gtn_di_lqr(int64_t N, int64_t T, int64_t d, const double *W, const double *mu, const double *x0, double dt,
+               double r, double vel_weight, double *X, double *U, double *K, int64_t *bad) {
+#define CASE(D) \
+    case D:     \
+        return di_lqr_body(D, N, T, W, mu, x0, dt, r, vel_weight, X, U, K, bad);
+    switch (d) {
+        CASE(1)
+        CASE(2)
+        CASE(3)
+        CASE(6)
+        CASE(7)
+    default:
+        if (d > 64) return -1;
+        return di_lqr_body(d, N, T, W, mu, x0, dt, r, vel_weight, X, U, K, bad);
+    }
+#undef CASE
+}
+
+typedef int64_t vi __attribute__((vector_size(LANES * sizeof(double))));
+
+static vd vabs(vd v) {
+    vi m;
+    for (int l = 0; l < LANES; ++l) m[l] = INT64_MAX; /* clears the sign bit */
+    return (vd)((vi)v & m);
+}
+
+static vd vmax(vd a, vd b) {
+    vi m = a > b;
+    return (vd)((m & (vi)a) | (~m & (vi)b));
+}
+
+static double absmax(const double *x, int64_t len) {
+    vd acc = splat(0.0), v;
+    int64_t e = 0;
+    for (; e + LANES <= len; e += LANES) {
+        memcpy(&v, x + e, sizeof v);
+        acc = vmax(acc, vabs(v));
+    }
+    double mx = 0.0;
+    for (int l = 0; l < LANES; ++l) mx = acc[l] > mx ? acc[l] : mx;
+    for (; e < len; ++e) mx = fabs(x[e]) > mx ? fabs(x[e]) : mx;
+    return mx;
+}
+
+/* The symmetric / PSD check of riccati.check_symmetric on matrices M (nmat, k, k), from chunk start `c_start`
+ * on, in chunks of `chunk` matrices with tolerance rtol * max(max |entry| of the chunk, 1e-300). Returns 0 when
+ * all pass; 1 when a chunk holds an asymmetric matrix (its tolerance in *tol_out); 2 when a Cholesky of
+ * M + shift I fails for some matrices of a chunk (flagged in bad[], the chunk's end in *stop, its tolerance in
+ * *tol_out; shift = tol for definite = 1 "semi", 0 for definite = 2 "strict"); -1 for k > 64. definite = 0
+ * checks symmetry only. Only the lower triangle enters the Cholesky, as in riccati.cholesky_fails; LANES
+ * matrices are checked at once, one per vector lane. */
+INLINE int check_body(const int64_t k, int64_t nmat, const double *M, int64_t c_start, int64_t chunk, double rtol,
+                      int definite, uint8_t *bad, double *tol_out, int64_t *stop) {
     const int64_t kk = k * k;
-    int status = 0;
-    double Lm[64 * 64];
-    if (k > 64) return -1;
-    for (int64_t c0 = 0; c0 < nmat; c0 += chunk) {
+    vd Lm[64 * 65 / 2]; /* packed lower triangle: row i starts at i (i + 1) / 2 */
+    for (int64_t c0 = c_start; c0 < nmat; c0 += chunk) {
         int64_t c1 = c0 + chunk < nmat ? c0 + chunk : nmat;
-        double mx = 0.0;
-        for (int64_t e = c0 * kk; e < c1 * kk; ++e) {
-            double v = fabs(M[e]);
-            mx = v > mx ? v : mx;
-        }
-        double tol = rtol * (mx > 1e-300 ? mx : 1e-300);
-        for (int64_t q = c0; q < c1; ++q) {
-            const double *A = M + q * kk;
-            for (int64_t i = 0; i < k; ++i)
-                for (int64_t j = 0; j < i; ++j)
-                    if (fabs(A[i * k + j] - A[j * k + i]) > tol) {
-                        *tol_out = tol;
-                        return 1;
+        double tol = rtol * fmax(absmax(M + c0 * kk, (c1 - c0) * kk), 1e-300);
+        const vd shift = splat(definite == 1 ? tol : 0.0);
+        vd asym = splat(0.0);
+        int failed = 0;
+        for (int64_t q0 = c0; q0 < c1; q0 += LANES) {
+            const double *A[LANES];
+            for (int l = 0; l < LANES; ++l) A[l] = M + (q0 + l < c1 ? q0 + l : c1 - 1) * kk;
+            for (int64_t i = 1; i < k; ++i)
+                for (int64_t j = 0; j < i; ++j) {
+                    vd lo, up;
+                    for (int l = 0; l < LANES; ++l) {
+                        lo[l] = A[l][i * k + j];
+                        up[l] = A[l][j * k + i];
                     }
-        }
-        if (!definite) continue;
-        double shift = definite == 1 ? tol : 0.0;
-        for (int64_t q = c0; q < c1; ++q) {
-            const double *A = M + q * kk;
-            uint8_t fail = 0;
-            for (int64_t j = 0; j < k && !fail; ++j) {
-                double piv = A[j * k + j] + shift;
-                for (int64_t m = 0; m < j; ++m) piv -= Lm[j * k + m] * Lm[j * k + m];
-                if (!(piv > 0.0)) {
-                    fail = 1;
-                    break;
+                    asym = vmax(asym, vabs(lo - up));
                 }
-                double sq = sqrt(piv), inv = 1.0 / sq;
-                Lm[j * k + j] = sq;
+            if (!definite) continue;
+            vd ok = splat(1.0);
+            for (int64_t j = 0; j < k; ++j) {
+                vd piv;
+                for (int l = 0; l < LANES; ++l) piv[l] = A[l][j * k + j];
+                piv += shift;
+                vd *Lj = Lm + j * (j + 1) / 2;
+                for (int64_t m = 0; m < j; ++m) piv -= Lj[m] * Lj[m];
+                vd sq;
+                for (int l = 0; l < LANES; ++l) {
+                    if (!(piv[l] > 0.0)) {
+                        ok[l] = 0.0;
+                        piv[l] = 1.0; /* keeps the failed lane finite; its flag is already set */
+                    }
+                    sq[l] = sqrt(piv[l]);
+                }
+                Lj[j] = sq;
+                const vd inv = 1.0 / sq;
                 for (int64_t i = j + 1; i < k; ++i) {
-                    double v = A[i * k + j];
-                    for (int64_t m = 0; m < j; ++m) v -= Lm[i * k + m] * Lm[j * k + m];
-                    Lm[i * k + j] = v * inv;
+                    vd v;
+                    for (int l = 0; l < LANES; ++l) v[l] = A[l][i * k + j];
+                    vd *Li = Lm + i * (i + 1) / 2;
+                    for (int64_t m = 0; m < j; ++m) v -= Li[m] * Lj[m];
+                    Li[j] = v * inv;
                 }
             }
-            bad[q] = fail;
-            if (fail) status = 2;
+            for (int l = 0; l < LANES && q0 + l < c1; ++l) {
+                bad[q0 + l] = ok[l] == 0.0;
+                failed |= ok[l] == 0.0;
+            }
+        }
+        for (int l = 0; l < LANES; ++l)
+            if (asym[l] > tol) {
+                *tol_out = tol;
+                return 1;
+            }
+        if (failed) {
+            *tol_out = tol;
+            *stop = c1;
+            return 2;
         }
     }
-    return status;
+    return 0;
+}
+
+int gtn_check_symmetric(int64_t nmat, int64_t k, const double *M, int64_t c_start, int64_t chunk, double rtol,
+                        int definite, uint8_t *bad, double *tol_out, int64_t *stop) {
+#define CASE(D) \
+    case D:     \
+        return check_body(D, nmat, M, c_start, chunk, rtol, definite, bad, tol_out, stop);
+    switch (k) {
+        CASE(1)
+        CASE(2)
+        CASE(3)
+        CASE(6)
+        CASE(7)
+    default:
+        if (k > 64) return -1;
+        return check_body(k, nmat, M, c_start, chunk, rtol, definite, bad, tol_out, stop);
+    }
+#undef CASE
 }

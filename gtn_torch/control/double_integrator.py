@@ -3,10 +3,11 @@
 State ``x = [pos (d), vel (d)]``, control = acceleration, ``R = r I``, exact zero-order hold
 (:func:`double_integrator`). ``track_gaussians`` / ``track_precisions`` dispatch between implementations
 of the same Riccati recursion as :func:`gtn_torch.control.riccati.lqr_track` (``backend="auto"``): the
-differentiable torch one whenever an input requires grad, a no-grad numpy/LAPACK loop for at most
-``NUMPY_MAX_BATCH`` problems (per-op cost ~1 us instead of torch's ~5-8 us), and a no-grad in-place
-batched torch one otherwise. Products with ``A`` and ``B`` are block additions, never matmuls.
-Every tensor is made on the inputs' device (float64).
+differentiable torch one whenever an input requires grad; on the CPU without grad the compiled kernel
+(:mod:`gtn_torch.control.native`, C vectorised across problems) where it builds; otherwise a no-grad
+numpy/LAPACK loop for at most ``NUMPY_MAX_BATCH`` problems (per-op cost ~1 us instead of torch's ~5-8 us)
+and a no-grad in-place batched torch one for more. Products with ``A`` and ``B`` are block additions,
+never matmuls. Every tensor is made on the inputs' device (float64).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 from scipy.linalg import lapack
 
+from gtn_torch.control import native
 from gtn_torch.control.riccati import LqrSolution, _as_f64, _expect, check_positive_scalar, check_symmetric
 from gtn_torch.errors import GtnInputError
 
@@ -51,7 +53,7 @@ def double_integrator(
     return A, B
 
 
-BACKENDS = ("auto", "autograd", "torch", "numpy")
+BACKENDS = ("auto", "autograd", "torch", "numpy", "native")
 # "auto" picks numpy up to this batch size (no-grad only): its per-op cost is ~1 us against torch's ~5-8 us,
 # and it loops over problems, so it loses once the batch amortises torch's dispatch (measured crossover).
 NUMPY_MAX_BATCH = 4
@@ -61,15 +63,20 @@ def _choose_backend(backend: str, nb: int, tensors) -> str:
     if backend not in BACKENDS:
         raise GtnInputError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+    on_cpu = all(t.device.type == "cpu" for t in tensors)  # numpy / C would move accelerator data to the host
     if backend == "auto":
         if needs_grad:
             return "autograd"
-        on_cpu = all(t.device.type == "cpu" for t in tensors)  # numpy would move accelerator data to the host
+        if on_cpu and native.available():
+            return "native"
         return "numpy" if nb <= NUMPY_MAX_BATCH and on_cpu else "torch"
     if needs_grad and backend != "autograd":
         raise GtnInputError(
             f"backend: {backend!r} is not differentiable but an input requires grad; use 'autograd' or 'auto'"
         )
+    if backend == "native" and not (on_cpu and native.available()):
+        why = "its inputs are not on the CPU" if not on_cpu else "the compiled kernel is unavailable (see native.py)"
+        raise GtnInputError(f"backend: 'native' cannot run here: {why}; use 'auto'")
     return backend
 
 
@@ -168,7 +175,8 @@ def track_gaussians(
     else:
         with torch.no_grad():
             W = _spd_inverse_dedup(Sigma_pos)
-    W = 0.5 * (W + W.transpose(-1, -2))
+    if path != "native":  # the kernel symmetrises each weight as it reads it (the same 0.5 (W + W^T))
+        W = 0.5 * (W + W.transpose(-1, -2))
     return _track(path, mu_pos, W, x0, batch, dt, r, vel_weight)
 
 
@@ -206,7 +214,7 @@ def track_precisions(
     path = _choose_backend(backend, math.prod(batch), (mu_pos, W_pos, x0))
     if full_state:
         path = "autograd"
-    W = 0.5 * (W_pos + W_pos.transpose(-1, -2))
+    W = W_pos if path == "native" else 0.5 * (W_pos + W_pos.transpose(-1, -2))
     return _track(path, mu_pos, W, x0, batch, dt, r, vel_weight)
 
 
@@ -240,6 +248,11 @@ def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight) -> LqrSolution:
     Wf = W.expand(*batch, T, k, k).reshape(nb, T, k, k)
     muf = mu_pos.expand(*batch, T, k).reshape(nb, T, k)
     x0f = x0.expand(*batch, 2 * d).reshape(nb, 2 * d)
+    if path == "native" and d <= native.MAX_DIM:
+        return _track_native(Wf, muf, x0f, batch, dt, r, vel_weight)
+    if path == "native":  # beyond the kernel's stack buffers: the batched torch recursion
+        path = "torch"
+        Wf = 0.5 * (Wf + Wf.transpose(-1, -2))
     if path == "autograd":
         X, U, K, k = _riccati_double_integrator(Wf, muf, x0f, dt, r, vel_weight)
     elif path == "torch":
@@ -252,6 +265,41 @@ def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight) -> LqrSolution:
         K=K.reshape(*batch, T - 1, d, 2 * d),
         k=k.reshape(*batch, T - 1, d),
     )
+
+
+def _track_native(W, mu, x0, batch, dt, r, vel_weight) -> LqrSolution:
+    """The compiled kernel on ``W (N, T, d, d)``, ``mu (N, T, d)``, ``x0 (N, 2d)``; gains on first access.
+
+    The gains are recomputed from the inputs when ``K`` or ``k`` is first read, so the inputs are kept: by
+    reference with their version counters (an in-place change in between is refused), or copied where
+    they cannot be tracked (inference-mode tensors).
+    """
+    N, T, d, _ = W.shape
+    n = 2 * d
+    W, mu, x0 = (v.detach().contiguous() for v in (W, mu, x0))
+    lib = native.kernel()
+    X, U, _, bad = native.di_lqr(W, mu, x0, dt, r, vel_weight, gains=False, lib=lib)
+    if bad is not None:
+        raise GtnInputError(
+            f"track_gaussians: R + B^T P B is not positive definite for problem {bad} (is the weight PSD?)"
+        )
+    saved = []
+    for v in (W, mu, x0):
+        try:
+            saved.append((v, v._version))
+        except RuntimeError:  # inference tensors have no version counter
+            saved.append((v.clone(), None))
+
+    def gains():
+        if any(ver is not None and v._version != ver for v, ver in saved):
+            raise RuntimeError(
+                "LqrSolution: the tracker's inputs were modified in place after the solve; K and k are computed "
+                "from them on first access (read them before modifying the inputs, or pass copies)"
+            )
+        _, _, Kb, _ = native.di_lqr(*(v for v, _ in saved), dt, r, vel_weight, gains=True, lib=lib)
+        return Kb[..., :n].reshape(*batch, T - 1, d, n), Kb[..., n].reshape(*batch, T - 1, d)
+
+    return LqrSolution(x=X.reshape(*batch, T, n), u=U.reshape(*batch, T - 1, d), gains=gains)
 
 
 def _riccati_double_integrator(W, mu, x0, dt, r, vel_weight):

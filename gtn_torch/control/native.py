@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["available", "check_symmetric_native", "di_lqr", "kernel"]
+__all__ = ["available", "check_scan", "di_lqr", "kernel"]
 
 _SOURCE = Path(__file__).with_name("di_lqr_kernel.c")
 _FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-shared", "-fPIC", "-std=gnu11")
@@ -94,7 +94,8 @@ def _build() -> ctypes.CDLL | None:
     lib.gtn_di_lqr.argtypes = [i64, i64, i64, f64p, f64p, f64p, dbl, dbl, dbl, f64p, f64p, f64p,
                                ctypes.POINTER(i64)]  # fmt: skip
     lib.gtn_check_symmetric.restype = ctypes.c_int
-    lib.gtn_check_symmetric.argtypes = [i64, i64, f64p, i64, dbl, ctypes.c_int, ctypes.POINTER(ctypes.c_uint8), f64p]
+    lib.gtn_check_symmetric.argtypes = [i64, i64, f64p, i64, i64, dbl, ctypes.c_int, ctypes.POINTER(ctypes.c_uint8),
+                                        f64p, ctypes.POINTER(i64)]  # fmt: skip
     return lib
 
 
@@ -115,14 +116,22 @@ def _ptr(t: torch.Tensor):
 
 
 def di_lqr(
-    W: torch.Tensor, mu: torch.Tensor, x0: torch.Tensor, dt: float, r: float, vel_weight: float, gains: bool
+    W: torch.Tensor,
+    mu: torch.Tensor,
+    x0: torch.Tensor,
+    dt: float,
+    r: float,
+    vel_weight: float,
+    gains: bool,
+    lib: ctypes.CDLL | None = None,
 ):
     """Run the kernel on CPU float64 inputs ``W (N, T, d, d)``, ``mu (N, T, d)``, ``x0 (N, 2d)`` (no grad).
 
     Returns ``(X (N, T, 2d), U (N, T-1, d), Kb (N, T-1, d, 2d+1) or None, bad)``: ``bad`` is the index of a
-    problem whose ``R + B^T P B`` is not positive definite, or ``None``.
+    problem whose ``R + B^T P B`` is not positive definite, or ``None``. ``lib``: the library (default
+    :func:`kernel`), so a solution's deferred gains use the build that solved it.
     """
-    lib = kernel()
+    lib = kernel() if lib is None else lib
     if lib is None:
         raise RuntimeError("gtn_torch: the native LQR kernel is not available")
     N, T, d, _ = W.shape
@@ -139,23 +148,24 @@ def di_lqr(
     return X, U, Kb, (int(bad.value) if rc == 1 else None)
 
 
-def check_symmetric_native(M: torch.Tensor, chunk: int, rtol: float, definite: str | None):
-    """The scan of :func:`gtn_torch.control.riccati.check_symmetric` on CPU float64 ``M (..., k, k)``.
+def check_scan(flat: torch.Tensor, start: int, chunk: int, rtol: float, definite: str | None, bad: torch.Tensor):
+    """One scan of :func:`gtn_torch.control.riccati.check_symmetric` over CPU float64 contiguous matrices
+    ``flat (nmat, k, k)`` from matrix ``start`` (a chunk boundary) on, in chunks of ``chunk``.
 
-    Returns ``("ok", None)``, ``("asym", tol)`` or ``("chol", bad)`` with ``bad`` a ``(nmat,)`` bool tensor of
-    the matrices whose Cholesky of ``M + shift I`` failed.
+    Returns ``("ok", None, None)``; ``("asym", tol, None)`` for a chunk holding an asymmetric matrix; or
+    ``("chol", tol, stop)`` when the Cholesky of ``M + shift I`` failed for some matrices of the chunk that
+    ends at ``stop`` (flagged in the ``(nmat,)`` uint8 tensor ``bad``, zero elsewhere in the scanned range).
     """
     lib = kernel()
-    k = M.shape[-1]
-    flat = M.detach().reshape(-1, k, k).contiguous()
-    bad = torch.zeros(flat.shape[0], dtype=torch.uint8)
     tol = ctypes.c_double(0.0)
+    stop = ctypes.c_int64(0)
     code = {None: 0, "semi": 1, "strict": 2}[definite]
-    rc = lib.gtn_check_symmetric(
-        flat.shape[0], k, _ptr(flat), chunk, rtol, code, ctypes.cast(bad.data_ptr(), ctypes.POINTER(ctypes.c_uint8)), tol
-    )
+    bad_p = ctypes.cast(bad.data_ptr(), ctypes.POINTER(ctypes.c_uint8))
+    rc = lib.gtn_check_symmetric(flat.shape[0], flat.shape[-1], _ptr(flat), start, chunk, rtol, code, bad_p, tol, stop)
+    if rc < 0:
+        raise RuntimeError(f"gtn_torch: the native check supports k <= {MAX_DIM}, got {flat.shape[-1]}")
     if rc == 1:
-        return "asym", tol.value
+        return "asym", tol.value, None
     if rc == 2:
-        return "chol", bad.bool()
-    return "ok", None
+        return "chol", tol.value, int(stop.value)
+    return "ok", None, None

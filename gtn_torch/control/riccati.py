@@ -18,11 +18,12 @@ Plain differentiable torch in float64 on the inputs' device; gradients w.r.t. ``
 
 from __future__ import annotations
 
-import dataclasses
 import math
+from collections.abc import Callable
 
 import torch
 
+from gtn_torch.control import native
 from gtn_torch.errors import GtnInputError
 
 __all__ = ["LqrSolution", "lqr_track"]
@@ -34,21 +35,60 @@ SYM_RTOL = 1e-9
 CHECK_CHUNK = 4096
 
 
-@dataclasses.dataclass(frozen=True)
 class LqrSolution:
-    """Result of :func:`lqr_track`.
+    """Result of :func:`lqr_track` and the double-integrator trackers (read-only).
 
     Attributes:
         x: ``(..., T, n)`` optimal states, ``x[..., 0, :] = x0``.
         u: ``(..., T-1, m)`` optimal controls.
         K: ``(..., T-1, m, n)`` feedback gains, ``u_t = -K_t x_t + k_t``.
         k: ``(..., T-1, m)`` feed-forward terms.
+
+    ``K`` and ``k`` may be given directly, or as ``gains``: a callable returning ``(K, k)``, run on the first
+    access of either (the compiled tracker does this: the gains of 1024 problems over 200 steps are ~120 MB,
+    and most callers only need the trajectory).
     """
 
-    x: torch.Tensor
-    u: torch.Tensor
-    K: torch.Tensor
-    k: torch.Tensor
+    __slots__ = ("x", "u", "_K", "_k", "_gains")
+
+    def __init__(
+        self,
+        x: torch.Tensor,
+        u: torch.Tensor,
+        K: torch.Tensor | None = None,
+        k: torch.Tensor | None = None,
+        *,
+        gains: Callable[[], tuple[torch.Tensor, torch.Tensor]] | None = None,
+    ):
+        if (K is None or k is None) and gains is None:
+            raise ValueError("LqrSolution: give K and k, or gains")
+        for name, value in (("x", x), ("u", u), ("_K", K), ("_k", k), ("_gains", gains)):
+            object.__setattr__(self, name, value)
+
+    def __setattr__(self, name, value):
+        raise AttributeError(f"LqrSolution is read-only (cannot set {name!r})")
+
+    def _fill(self) -> None:
+        K, k = self._gains()
+        object.__setattr__(self, "_K", K)
+        object.__setattr__(self, "_k", k)
+        object.__setattr__(self, "_gains", None)
+
+    @property
+    def K(self) -> torch.Tensor:
+        if self._K is None:
+            self._fill()
+        return self._K
+
+    @property
+    def k(self) -> torch.Tensor:
+        if self._k is None:
+            self._fill()
+        return self._k
+
+    def __repr__(self) -> str:
+        gains = "pending" if self._K is None else f"K={tuple(self._K.shape)}, k={tuple(self._k.shape)}"
+        return f"LqrSolution(x={tuple(self.x.shape)}, u={tuple(self.u.shape)}, {gains})"
 
 
 def _as_f64(name: str, x, ndim_min: int, desc: str) -> torch.Tensor:
@@ -124,29 +164,59 @@ def check_symmetric(name: str, M: torch.Tensor, *, definite: str | None = None) 
     if definite not in (None, "semi", "strict"):
         raise ValueError(f"definite: expected None, 'semi' or 'strict', got {definite!r}")
     flat = M.reshape(-1, *M.shape[-2:])
+    if flat.device.type == "cpu" and flat.shape[-1] <= native.MAX_DIM and native.available():
+        _check_symmetric_native(name, flat.to(torch.float64).contiguous(), definite)
+        return
     # Chunks keep the temporaries in cache (a whole batch x T stack of weights is tens of MB).
     for i0 in range(0, flat.shape[0], CHECK_CHUNK):
         part = flat[i0 : i0 + CHECK_CHUNK]
         tol = SYM_RTOL * max(float(part.abs().amax()), 1e-300)
         if float((part - part.transpose(-1, -2)).abs().amax()) > tol:
-            raise GtnInputError(
-                f"{name}: expected symmetric matrices, got an asymmetric one (max |M - M^T| > {tol:.3g})"
-            )
+            raise _asym_error(name, tol)
         if definite is None:
             continue
         # Semi-definite: a Cholesky of M + tol I succeeds for PSD M; only the failures need eigenvalues.
         bad = cholesky_fails(part, 0.0 if definite == "strict" else tol)
         if not bool(bad.any()):
             continue
-        lam = float(torch.linalg.eigvalsh(part[bad]).min())
-        if definite == "strict":
-            raise GtnInputError(
-                f"{name}: expected symmetric positive definite matrices, got one with eigenvalue {lam:.3g}"
-            )
-        if lam < -tol:
-            raise GtnInputError(
-                f"{name}: expected symmetric positive semi-definite matrices, got one with eigenvalue {lam:.3g}"
-            )
+        err = _definite_error(name, definite, part[bad], tol)
+        if err is not None:
+            raise err
+
+
+def _asym_error(name: str, tol: float) -> GtnInputError:
+    return GtnInputError(f"{name}: expected symmetric matrices, got an asymmetric one (max |M - M^T| > {tol:.3g})")
+
+
+def _definite_error(name: str, definite: str, part: torch.Tensor, tol: float) -> GtnInputError | None:
+    """The error for matrices ``part`` whose Cholesky test failed, or None where they are PSD within ``tol``."""
+    lam = float(torch.linalg.eigvalsh(part).min())
+    if definite == "strict":
+        return GtnInputError(
+            f"{name}: expected symmetric positive definite matrices, got one with eigenvalue {lam:.3g}"
+        )
+    if lam < -tol:
+        return GtnInputError(
+            f"{name}: expected symmetric positive semi-definite matrices, got one with eigenvalue {lam:.3g}"
+        )
+    return None
+
+
+def _check_symmetric_native(name: str, flat: torch.Tensor, definite: str | None) -> None:
+    """:func:`check_symmetric` by the compiled scan (same chunks, tolerances and messages)."""
+    bad = torch.zeros(flat.shape[0], dtype=torch.uint8)
+    start = 0
+    while True:
+        status, tol, stop = native.check_scan(flat, start, CHECK_CHUNK, SYM_RTOL, definite, bad)
+        if status == "ok":
+            return
+        if status == "asym":
+            raise _asym_error(name, tol)
+        err = _definite_error(name, definite, flat[bad.bool()], tol)
+        if err is not None:
+            raise err
+        bad.zero_()
+        start = stop
 
 
 def lqr_track(
