@@ -2,7 +2,11 @@
 
 Run: ``python benchmarks/lqr.py [--threads 1] [--repeats 5] [--quick]``. Prints a table and, as its last
 line, a JSON object with ``lqr_1_ms``, ``lqr_1024_ms``, ``numpy_per_problem_ms``, ``lqr_speedup_vs_numpy``,
-``batched_numpy_1024_ms``, ``naive_torch_1024_ms``, ``lqr_speedup_vs_batched_numpy`` (``_64_`` with ``--quick``).
+``batched_numpy_1024_ms``, ``naive_torch_1024_ms``, ``lqr_speedup_vs_batched_numpy`` (``_64_`` with ``--quick``),
+``torch_fallback_1024_ms`` (the pure-torch path used where the compiled kernel is unavailable),
+``native_vs_torch_rel`` (largest relative difference of x, u, K, k between the two) and ``native_build_s``
+(building the kernel into an empty cache). ``track_precisions`` runs under ``torch.no_grad``: inference-mode
+tensors have no version counter, so the compiled path would copy its inputs to compute the gains later.
 References, all given the precisions ``Q_t`` (so the like-for-like figure is ``track_precisions``):
 
 * the per-problem numpy Riccati loop (``numpy_riccati``), timed on a subset and scaled by the batch;
@@ -19,12 +23,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
+import tempfile
 import time
 
 import numpy as np
 import torch
 
+from gtn_torch.control import native
 from gtn_torch.control.lqr import double_integrator, track_gaussians, track_precisions
 from gtn_torch.control.riccati import check_symmetric
 
@@ -66,9 +73,9 @@ def time_lqr(
     ``False`` times ``track_gaussians`` (also inverts the ``batch x T`` random covariances).
     """
     mu, Sigma, x0 = make_problem(batch, T, d)
-    with torch.inference_mode():
+    with torch.no_grad():
         if precisions:
-            W = torch.linalg.inv(Sigma)
+            W = torch.linalg.inv(Sigma).contiguous()
             return _median_ms(lambda: track_precisions(mu, W, x0, DT, R_WEIGHT, backend=backend), repeats)
         return _median_ms(lambda: track_gaussians(mu, Sigma, x0, DT, R_WEIGHT, backend=backend), repeats)
 
@@ -162,7 +169,7 @@ def time_batched_references(batch: int, repeats: int = 3) -> dict:
     deviation from ``track_precisions`` on the same problems (a reference that disagrees is not one)."""
     A, B, Q, mu, R, x0 = _reference_inputs(batch)
     d = D_DEFAULT
-    with torch.inference_mode():
+    with torch.no_grad():
         ours = track_precisions(mu[..., :d], Q[..., :d, :d], x0, DT, R_WEIGHT).x
         Wc = Q[..., :d, :d].contiguous()
         t_check = _median_ms(lambda: check_symmetric("W_pos", Wc, definite="semi"), repeats)
@@ -178,6 +185,34 @@ def time_batched_references(batch: int, repeats: int = 3) -> dict:
         "batched_numpy_dx": float(np.abs(xn - ours.numpy()).max()),
         "naive_torch_dx": float((xt - ours).abs().max()),
     }
+
+
+def native_vs_torch(batch: int, T: int = T_DEFAULT, d: int = D_DEFAULT) -> float:
+    """Largest relative difference (per field, scaled by its max |entry|) of x, u, K, k between the compiled
+    kernel and the pure-torch in-place recursion on the benchmark problems."""
+    mu, Sigma, x0 = make_problem(batch, T, d)
+    W = torch.linalg.inv(Sigma).contiguous()
+    with torch.no_grad():
+        a = track_precisions(mu, W, x0, DT, R_WEIGHT, backend="native")
+        b = track_precisions(mu, W, x0, DT, R_WEIGHT, backend="torch")
+    return max(float((getattr(a, f) - getattr(b, f)).abs().max() / getattr(b, f).abs().max()) for f in "xuKk")
+
+
+def native_build_seconds() -> float:
+    """Wall time to build and load the kernel into an empty cache directory (as on a fresh machine)."""
+    old = os.environ.get("GTN_KERNEL_CACHE")
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ["GTN_KERNEL_CACHE"] = tmp
+        try:
+            t0 = time.perf_counter()
+            ok = native._build() is not None
+            dt = time.perf_counter() - t0
+        finally:
+            if old is None:
+                del os.environ["GTN_KERNEL_CACHE"]
+            else:
+                os.environ["GTN_KERNEL_CACHE"] = old
+    return dt if ok else float("nan")
 
 
 def time_numpy_per_problem(n_problems: int, T: int = T_DEFAULT, d: int = D_DEFAULT, repeats: int = 3) -> float:
@@ -233,14 +268,18 @@ def lqr_benchmark(quick: bool = False, repeats: int = 5, threads: int | None = N
         torch.set_num_threads(threads)
     batches = tuple(b for b in BATCHES if b <= 64) if quick else BATCHES
     repeats = 2 if quick else repeats
-    backends = ("auto", "torch", "numpy") if all_backends else ("auto",)
+    backends = ("auto", "native", "torch", "numpy") if all_backends else ("auto",)
     nth = torch.get_num_threads()
+    build_s = native_build_seconds()
     print(f"T={T_DEFAULT}, state n={2 * D_DEFAULT}, control m={D_DEFAULT}, float64, torch threads={nth}")
+    print(f"compiled kernel: available={native.available()}, build into an empty cache {build_s:.2f} s")
     print("prec = track_precisions (Riccati + roll-out, like the numpy loop); gaussians = track_gaussians")
     rows, np_per = run_table(batches, repeats, 8 if quick else 16, backends)
     big = max(batches)
     ref = time_batched_references(big, repeats=max(1, repeats // 2 + 1))
     ours = rows[big]["prec[auto]"]
+    fallback = time_lqr(big, repeats=max(1, repeats // 2 + 1), backend="torch")
+    rel = native_vs_torch(big) if native.available() else 0.0
     print(f"(track_precisions includes its symmetric-PSD check of W_pos: {ref['input_check_ms']:.1f} ms of it)")
     print(f"\nbatch {big}: {'method':<34} | {'ms':>9} | {'ours faster':>11} | {'max |dx| vs ours':>16}")
     print(f"{'':>9}  {'track_precisions (ours)':<34} | {ours:>9.1f} | {1.0:>10.1f}x | {'-':>16}")
@@ -253,6 +292,9 @@ def lqr_benchmark(quick: bool = False, repeats: int = 5, threads: int | None = N
         print(f"{'':>9}  {name:<34} | {ms:>9.1f} | {ms / ours:>10.1f}x | {ref[f'{key}_dx']:>16.2e}")
     loop = np_per * big
     print(f"{'':>9}  {'per-problem numpy loop (scaled)':<34} | {loop:>9.1f} | {loop / ours:>10.1f}x | {'-':>16}")
+    name = "pure-torch fallback (ours, no C)"
+    print(f"{'':>9}  {name:<34} | {fallback:>9.1f} | {fallback / ours:>10.1f}x | {'-':>16}")
+    print(f"compiled vs pure-torch path: max relative difference of x, u, K, k = {rel:.2e}")
     return {
         "lqr_1_ms": round(rows[1]["prec[auto]"], 3),
         f"lqr_{big}_ms": round(ours, 3),
@@ -264,6 +306,10 @@ def lqr_benchmark(quick: bool = False, repeats: int = 5, threads: int | None = N
         "lqr_speedup_vs_batched_numpy": round(ref["batched_numpy_ms"] / ours, 2),
         "lqr_speedup_vs_naive_torch": round(ref["naive_torch_ms"] / ours, 2),
         f"lqr_{big}_input_check_ms": round(ref["input_check_ms"], 3),
+        f"torch_fallback_{big}_ms": round(fallback, 3),
+        "native_vs_torch_rel": float(f"{rel:.3g}"),
+        "native_build_s": round(build_s, 3),
+        "native": native.available(),
         "threads": torch.get_num_threads(),
     }
 
