@@ -561,3 +561,15 @@ def test_native_and_torch_input_checks_agree(monkeypatch):
     assert verdict(cases["indefinite"], "semi").startswith("Q: expected symmetric positive semi-definite")
     assert "eigenvalue -0.5" in verdict(cases["tiny_then_indefinite"], "semi")
     assert verdict(cases["ok"], "semi") == "ok" and "definite" in verdict(cases["ok"], "strict")
+
+
+@pytest.mark.parametrize("k", [1, 3, 4, 6, 7])
+def test_native_spd_inverse_matches_lapack(k):
+    gen = torch.Generator().manual_seed(60 + k)
+    M = _spd(gen, 21, k, k, eps=0.05)  # 21: not a multiple of the SIMD lanes
+    inv, bad = native.spd_inverse(M)
+    assert bad is None
+    torch.testing.assert_close(inv, torch.linalg.inv(M), atol=1e-10 * float(torch.linalg.inv(M).abs().max()), rtol=0)
+    assert torch.equal(inv, inv.transpose(-1, -2))
+    M[13] = -M[13]
+    assert native.spd_inverse(M) == (None, 13)

@@ -351,3 +351,76 @@ int gtn_check_symmetric(int64_t nmat, int64_t k, const double *M, int64_t c_star
     }
 #undef CASE
 }
+
+/* Inverses of symmetric positive definite matrices M (nmat, k, k) into out (nmat, k, k): Cholesky M = L L^T
+ * (lower triangle read, as LAPACK's potrf with uplo = L), then M^-1 = L^-T L^-1, LANES matrices at once.
+ * Returns 0, or 1 when some matrix is not positive definite (one of them in *bad), -1 for k > 64. */
+INLINE int spd_inverse_body(const int64_t k, int64_t nmat, const double *M, double *out, int64_t *bad) {
+    const int64_t kk = k * k;
+    vd Lm[64 * 65 / 2], Li[64 * 65 / 2]; /* packed lower triangles of L and L^-1 */
+    for (int64_t q0 = 0; q0 < nmat; q0 += LANES) {
+        const double *A[LANES];
+        for (int l = 0; l < LANES; ++l) A[l] = M + (q0 + l < nmat ? q0 + l : nmat - 1) * kk;
+        for (int64_t j = 0; j < k; ++j) {
+            vd piv;
+            for (int l = 0; l < LANES; ++l) piv[l] = A[l][j * k + j];
+            vd *Lj = Lm + j * (j + 1) / 2;
+            for (int64_t m = 0; m < j; ++m) piv -= Lj[m] * Lj[m];
+            vd sq;
+            for (int l = 0; l < LANES; ++l) {
+                if (!(piv[l] > 0.0)) {
+                    *bad = q0 + l < nmat ? q0 + l : nmat - 1;
+                    return 1;
+                }
+                sq[l] = sqrt(piv[l]);
+            }
+            Lj[j] = sq;
+            const vd inv = 1.0 / sq;
+            for (int64_t i = j + 1; i < k; ++i) {
+                vd v;
+                for (int l = 0; l < LANES; ++l) v[l] = A[l][i * k + j];
+                vd *Lr = Lm + i * (i + 1) / 2;
+                for (int64_t m = 0; m < j; ++m) v -= Lr[m] * Lj[m];
+                Lr[j] = v * inv;
+            }
+        }
+        /* L^-1 by forward substitution, column by column (lower triangular). */
+        for (int64_t j = 0; j < k; ++j) {
+            Li[j * (j + 1) / 2 + j] = 1.0 / Lm[j * (j + 1) / 2 + j];
+            for (int64_t i = j + 1; i < k; ++i) {
+                const vd *Lr = Lm + i * (i + 1) / 2;
+                vd v = splat(0.0);
+                for (int64_t m = j; m < i; ++m) v -= Lr[m] * Li[m * (m + 1) / 2 + j];
+                Li[i * (i + 1) / 2 + j] = v / Lr[i];
+            }
+        }
+        /* M^-1 = L^-T L^-1: entry (i, j), i >= j, is sum over m >= i of Li[m][i] Li[m][j]. */
+        for (int64_t i = 0; i < k; ++i)
+            for (int64_t j = 0; j <= i; ++j) {
+                vd v = splat(0.0);
+                for (int64_t m = i; m < k; ++m) v += Li[m * (m + 1) / 2 + i] * Li[m * (m + 1) / 2 + j];
+                for (int l = 0; l < LANES && q0 + l < nmat; ++l) {
+                    out[(q0 + l) * kk + i * k + j] = v[l];
+                    out[(q0 + l) * kk + j * k + i] = v[l];
+                }
+            }
+    }
+    return 0;
+}
+
+int gtn_spd_inverse(int64_t nmat, int64_t k, const double *M, double *out, int64_t *bad) {
+#define CASE(D) \
+    case D:     \
+        return spd_inverse_body(D, nmat, M, out, bad);
+    switch (k) {
+        CASE(1)
+        CASE(2)
+        CASE(3)
+        CASE(6)
+        CASE(7)
+    default:
+        if (k > 64) return -1;
+        return spd_inverse_body(k, nmat, M, out, bad);
+    }
+#undef CASE
+}

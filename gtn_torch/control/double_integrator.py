@@ -231,13 +231,18 @@ def _spd_inverse_dedup(Sigma: torch.Tensor) -> torch.Tensor:
     if flat.shape[0] > 1:
         new[1:] = (flat[1:] != flat[:-1]).flatten(1).any(1)
     uniq = flat[new]
-    L, info = torch.linalg.cholesky_ex(uniq)
-    if bool((info != 0).any()):
-        raise GtnInputError("Sigma_pos: not symmetric positive definite")
-    eye = torch.eye(d, dtype=torch.float64, device=flat.device)
+    if flat.device.type == "cpu" and d <= native.MAX_DIM and native.available():
+        Wu, bad = native.spd_inverse(uniq)  # vectorised across matrices: LAPACK costs ~1 us per 6 x 6
+        if bad is not None:
+            raise GtnInputError("Sigma_pos: not symmetric positive definite")
+    else:
+        L, info = torch.linalg.cholesky_ex(uniq)
+        if bool((info != 0).any()):
+            raise GtnInputError("Sigma_pos: not symmetric positive definite")
+        eye = torch.eye(d, dtype=torch.float64, device=flat.device)
+        Wu = torch.cholesky_solve(eye.expand_as(uniq), L)
     if uniq.shape[0] == flat.shape[0]:
-        return torch.cholesky_solve(eye.expand_as(uniq), L).reshape(shape)
-    Wu = torch.cholesky_solve(eye.expand_as(uniq), L)
+        return Wu.reshape(shape)
     return Wu[torch.cumsum(new, 0) - 1].reshape(shape)
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["available", "check_scan", "di_lqr", "kernel"]
+__all__ = ["available", "check_scan", "di_lqr", "kernel", "spd_inverse"]
 
 _SOURCE = Path(__file__).with_name("di_lqr_kernel.c")
 _FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-shared", "-fPIC", "-std=gnu11")
@@ -96,6 +96,8 @@ def _build() -> ctypes.CDLL | None:
     lib.gtn_check_symmetric.restype = ctypes.c_int
     lib.gtn_check_symmetric.argtypes = [i64, i64, f64p, i64, i64, dbl, ctypes.c_int, ctypes.POINTER(ctypes.c_uint8),
                                         f64p, ctypes.POINTER(i64)]  # fmt: skip
+    lib.gtn_spd_inverse.restype = ctypes.c_int
+    lib.gtn_spd_inverse.argtypes = [i64, i64, f64p, f64p, ctypes.POINTER(i64)]
     return lib
 
 
@@ -169,3 +171,16 @@ def check_scan(flat: torch.Tensor, start: int, chunk: int, rtol: float, definite
     if rc == 2:
         return "chol", tol.value, int(stop.value)
     return "ok", None, None
+
+
+def spd_inverse(M: torch.Tensor) -> tuple[torch.Tensor, int | None]:
+    """Inverses of SPD CPU float64 ``M (nmat, k, k)`` by Cholesky (lower triangle read), vectorised across
+    matrices. Returns ``(inverses (nmat, k, k), None)``, or ``(None, index)`` of a matrix that is not PD."""
+    lib = kernel()
+    M = M.detach().contiguous()
+    out = torch.empty_like(M)
+    bad = ctypes.c_int64(-1)
+    rc = lib.gtn_spd_inverse(M.shape[0], M.shape[-1], _ptr(M), _ptr(out), bad)
+    if rc < 0:
+        raise RuntimeError(f"gtn_torch: the native inverse supports k <= {MAX_DIM}, got {M.shape[-1]}")
+    return (out, None) if rc == 0 else (None, int(bad.value))
