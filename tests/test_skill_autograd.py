@@ -32,6 +32,16 @@ def test_pure_torch_packages_import_no_backends_simulator_plotting_hydra_or_ligh
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stdout + out.stderr
+    # coordination (layer 2) may use the backend interface, but not the simulator, plotting, Hydra or Lightning
+    code = (
+        "import sys, gtn_torch.coordination\n"
+        "heavy = ('hydra', 'lightning', 'pytorch_lightning', 'mujoco', 'matplotlib', 'pytorch_kinematics')\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in heavy or m.startswith('gtn_torch.backends.mujoco')]\n"
+        "print(bad)\n"
+        "sys.exit(1 if bad else 0)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
     # the re-export keeps the backends' own import of the type working
     from gtn_torch.backends.base import ReferenceTrajectory
     from gtn_torch.trajectory import ReferenceTrajectory as Core

@@ -64,9 +64,14 @@ def _build() -> ctypes.CDLL | None:
     ).hexdigest()[:16]
     out = _cache_dir() / f"di_lqr_{platform.machine()}_{key}.so"
     if not out.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
-        os.close(fd)
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(suffix=".so", dir=out.parent)
+            os.close(fd)
+        except OSError as e:
+            warnings.warn(f"gtn_torch: cannot write the LQR kernel cache ({e}); using the pure-torch path",
+                          RuntimeWarning, stacklevel=3)  # fmt: skip
+            return None
         try:
             res = subprocess.run(
                 [cc, *_FLAGS, str(_SOURCE), "-o", tmp, "-lm"], capture_output=True, text=True, timeout=120
