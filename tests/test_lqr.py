@@ -470,6 +470,9 @@ def test_native_kernel_matches_torch_paths_for_every_dimension(d):
         ref = track_precisions(mu, W, x0, dt, r, vw, backend="autograd")
         _assert_same_solution(track_precisions(mu, W, x0, dt, r, vw, backend="native"), ref, 1e-9)
         _assert_same_solution(track_precisions(mu, W, x0, dt, r, vw, backend="torch"), ref, 1e-9)
+        # covariances are inverted inside the kernel (vectorised Cholesky) on this path
+        ref_g = track_gaussians(mu, Sigma, x0, dt, r, vw, backend="autograd")
+        _assert_same_solution(track_gaussians(mu, Sigma, x0, dt, r, vw, backend="native"), ref_g, 1e-9)
     shared = track_precisions(mu[:3], W[0], x0[:3, :d], dt, r, backend="native")  # W (T, d, d) for all problems
     _assert_same_solution(shared, track_precisions(mu[:3], W[0], x0[:3, :d], dt, r, backend="numpy"), 1e-9)
 

@@ -33,12 +33,77 @@ static vd splat(double v) {
  * loops unroll) and one generic copy. */
 #define INLINE static inline __attribute__((always_inline))
 
-INLINE int di_lqr_body(const int64_t d, int64_t N, int64_t T, const double *W, const double *mu, const double *x0,
-                       double dt, double r, double vel_weight, double *X, double *U, double *K, int64_t *bad) {
+/* One step's weight for each lane into Wt (d, d): 0.5 (W + W^T), or with cov the inverse of the covariance W
+ * (lower triangle read: Cholesky L, then L^-T L^-1, exactly symmetric). Returns 0, or 2 when a covariance is
+ * not positive definite (its problem in *bad). */
+INLINE int load_weight(const int64_t d, int cov, const double *W, const int64_t *pl, int64_t T, int64_t t, vd *Wt,
+                       int64_t *bad) {
+    const int64_t dd = d * d;
+    const double *Wp[LANES];
+    for (int l = 0; l < LANES; ++l) Wp[l] = W + (pl[l] * T + t) * dd;
+    if (!cov) {
+        const vd half = splat(0.5);
+        for (int64_t i = 0; i < d; ++i)
+            for (int64_t j = 0; j < d; ++j) {
+                vd w1, w2;
+                for (int l = 0; l < LANES; ++l) {
+                    w1[l] = Wp[l][i * d + j];
+                    w2[l] = Wp[l][j * d + i];
+                }
+                Wt[i * d + j] = half * (w1 + w2);
+            }
+        return 0;
+    }
+    vd Lm[64 * 65 / 2], Li[64 * 65 / 2]; /* packed lower triangles of L and L^-1 */
+    for (int64_t j = 0; j < d; ++j) {
+        vd piv;
+        for (int l = 0; l < LANES; ++l) piv[l] = Wp[l][j * d + j];
+        vd *Lj = Lm + j * (j + 1) / 2;
+        for (int64_t m = 0; m < j; ++m) piv -= Lj[m] * Lj[m];
+        vd sq;
+        for (int l = 0; l < LANES; ++l) {
+            if (!(piv[l] > 0.0)) {
+                *bad = pl[l];
+                return 2;
+            }
+            sq[l] = sqrt(piv[l]);
+        }
+        Lj[j] = sq;
+        const vd inv = 1.0 / sq;
+        for (int64_t i = j + 1; i < d; ++i) {
+            vd v;
+            for (int l = 0; l < LANES; ++l) v[l] = Wp[l][i * d + j];
+            vd *Lr = Lm + i * (i + 1) / 2;
+            for (int64_t m = 0; m < j; ++m) v -= Lr[m] * Lj[m];
+            Lr[j] = v * inv;
+        }
+    }
+    for (int64_t j = 0; j < d; ++j) { /* L^-1 by forward substitution */
+        Li[j * (j + 1) / 2 + j] = 1.0 / Lm[j * (j + 1) / 2 + j];
+        for (int64_t i = j + 1; i < d; ++i) {
+            const vd *Lr = Lm + i * (i + 1) / 2;
+            vd v = splat(0.0);
+            for (int64_t m = j; m < i; ++m) v -= Lr[m] * Li[m * (m + 1) / 2 + j];
+            Li[i * (i + 1) / 2 + j] = v / Lr[i];
+        }
+    }
+    for (int64_t i = 0; i < d; ++i) /* W = L^-T L^-1 */
+        for (int64_t j = 0; j <= i; ++j) {
+            vd v = splat(0.0);
+            for (int64_t m = i; m < d; ++m) v += Li[m * (m + 1) / 2 + i] * Li[m * (m + 1) / 2 + j];
+            Wt[i * d + j] = v;
+            Wt[j * d + i] = v;
+        }
+    return 0;
+}
+
+INLINE int di_lqr_body(const int64_t d, int cov, int64_t N, int64_t T, const double *W, const double *mu,
+                       const double *x0, double dt, double r, double vel_weight, double *X, double *U, double *K,
+                       int64_t *bad) {
     const int64_t n = 2 * d, nc = n + 1, dd = d * d;
     const double a = 0.5 * dt, c = 0.5 * dt * dt;
     const vd rs = splat(r / (dt * dt)), vdt = splat(dt), vdt2 = splat(dt * dt), va = splat(a);
-    const vd vinvdt = splat(1.0 / dt), vvel = splat(vel_weight), half = splat(0.5);
+    const vd vinvdt = splat(1.0 / dt), vvel = splat(vel_weight);
     vd *buf = aligned_alloc(64, sizeof(vd) * (size_t)((T - 1) * d * nc + n * n + n + n * n + n + d * nc + dd +
                                                       d + d * nc + d * nc + dd + d + n + d));
     if (!buf) return -1;
@@ -63,16 +128,7 @@ INLINE int di_lqr_body(const int64_t d, int64_t N, int64_t T, const double *W, c
         /* Cost of step t: P11 += W_t, s1 += W_t mu_t, P22 += vel_weight I (W symmetrised as 0.5 (W + W^T)). */
 #define LOAD_COST(t)                                                                                        \
     do {                                                                                                    \
-        for (int64_t i = 0; i < d; ++i)                                                                     \
-            for (int64_t j = 0; j < d; ++j) {                                                               \
-                vd w1, w2;                                                                                  \
-                for (int l = 0; l < LANES; ++l) {                                                           \
-                    const double *Wp = W + (pl[l] * T + (t)) * dd;                                          \
-                    w1[l] = Wp[i * d + j];                                                                  \
-                    w2[l] = Wp[j * d + i];                                                                  \
-                }                                                                                           \
-                Wt[i * d + j] = half * (w1 + w2);                                                           \
-            }                                                                                               \
+        status = load_weight(d, cov, W, pl, T, (t), Wt, bad);                                               \
         vd m[64];                                                                                           \
         for (int64_t j = 0; j < d; ++j)                                                                     \
             for (int l = 0; l < LANES; ++l) m[j][l] = mu[(pl[l] * T + (t)) * d + j];                        \
@@ -83,6 +139,7 @@ INLINE int di_lqr_body(const int64_t d, int64_t N, int64_t T, const double *W, c
         }                                                                                                   \
     } while (0)
         LOAD_COST(T - 1);
+        if (status) break;
         for (int64_t i = 0; i < n; ++i) {
             s[i] = i < d ? Wm[i] : splat(0.0);
             for (int64_t j = 0; j < n; ++j) P[i * n + j] = (i < d && j < d) ? Wt[i * d + j] : splat(0.0);
@@ -152,6 +209,7 @@ INLINE int di_lqr_body(const int64_t d, int64_t N, int64_t T, const double *W, c
             }
             /* P_t = A^T S A + Q_t, lower blocks computed and mirrored. */
             LOAD_COST(t);
+            if (status) break;
             for (int64_t i = 0; i < d; ++i) {
                 for (int64_t j = 0; j <= i; ++j) {
                     vd v = S[i * n + j] + Wt[i * d + j];
@@ -215,12 +273,13 @@ INLINE int di_lqr_body(const int64_t d, int64_t N, int64_t T, const double *W, c
 }
 
 /* Returns 0 on success, 1 when B'^T P B' + r / dt^2 I is not positive definite for some problem (its index in
- * *bad), -1 when scratch memory cannot be allocated or d > 64. K may be NULL (gains not wanted). */
-int gtn_di_lqr(int64_t N, int64_t T, int64_t d, const double *W, const double *mu, const double *x0, double dt,
-               double r, double vel_weight, double *X, double *U, double *K, int64_t *bad) {
+ * *bad), 2 when (cov != 0: W holds covariances) a covariance is not positive definite (its problem in *bad), -1
+ * when scratch memory cannot be allocated or d > 64. K may be NULL (gains not wanted). */
+int gtn_di_lqr(int64_t N, int64_t T, int64_t d, int cov, const double *W, const double *mu, const double *x0,
+               double dt, double r, double vel_weight, double *X, double *U, double *K, int64_t *bad) {
 #define CASE(D) \
     case D:     \
-        return di_lqr_body(D, N, T, W, mu, x0, dt, r, vel_weight, X, U, K, bad);
+        return di_lqr_body(D, cov, N, T, W, mu, x0, dt, r, vel_weight, X, U, K, bad);
     switch (d) {
         CASE(1)
         CASE(2)
@@ -229,7 +288,7 @@ int gtn_di_lqr(int64_t N, int64_t T, int64_t d, const double *W, const double *m
         CASE(7)
     default:
         if (d > 64) return -1;
-        return di_lqr_body(d, N, T, W, mu, x0, dt, r, vel_weight, X, U, K, bad);
+        return di_lqr_body(d, cov, N, T, W, mu, x0, dt, r, vel_weight, X, U, K, bad);
     }
 #undef CASE
 }

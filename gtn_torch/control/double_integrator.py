@@ -166,6 +166,8 @@ def track_gaussians(
     path = _choose_backend(backend, math.prod(batch), (mu_pos, Sigma_pos, x0))
     if full_state:
         path = "autograd"
+    if path == "native":  # the kernel inverts each covariance as it reads it (Cholesky, vectorised)
+        return _track(path, mu_pos, Sigma_pos, x0, batch, dt, r, vel_weight, cov=True)
     if path == "autograd":
         L, info = torch.linalg.cholesky_ex(Sigma_pos)
         if bool((info != 0).any()):
@@ -175,8 +177,7 @@ def track_gaussians(
     else:
         with torch.no_grad():
             W = _spd_inverse_dedup(Sigma_pos)
-    if path != "native":  # the kernel symmetrises each weight as it reads it (the same 0.5 (W + W^T))
-        W = 0.5 * (W + W.transpose(-1, -2))
+    W = 0.5 * (W + W.transpose(-1, -2))
     return _track(path, mu_pos, W, x0, batch, dt, r, vel_weight)
 
 
@@ -214,6 +215,7 @@ def track_precisions(
     path = _choose_backend(backend, math.prod(batch), (mu_pos, W_pos, x0))
     if full_state:
         path = "autograd"
+    # the kernel symmetrises each weight as it reads it (the same 0.5 (W + W^T))
     W = W_pos if path == "native" else 0.5 * (W_pos + W_pos.transpose(-1, -2))
     return _track(path, mu_pos, W, x0, batch, dt, r, vel_weight)
 
@@ -246,7 +248,8 @@ def _spd_inverse_dedup(Sigma: torch.Tensor) -> torch.Tensor:
     return Wu[torch.cumsum(new, 0) - 1].reshape(shape)
 
 
-def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight) -> LqrSolution:
+def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight, cov: bool = False) -> LqrSolution:
+    """Flatten the batch and run ``path``; ``cov``: ``W`` holds covariances (``"native"`` only)."""
     T, k = mu_pos.shape[-2:]
     d = x0.shape[-1] // 2  # k == d, or k == 2 d for full-state targets
     nb = math.prod(batch)
@@ -254,9 +257,11 @@ def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight) -> LqrSolution:
     muf = mu_pos.expand(*batch, T, k).reshape(nb, T, k)
     x0f = x0.expand(*batch, 2 * d).reshape(nb, 2 * d)
     if path == "native" and d <= native.MAX_DIM:
-        return _track_native(Wf, muf, x0f, batch, dt, r, vel_weight)
+        return _track_native(Wf, muf, x0f, batch, dt, r, vel_weight, cov)
     if path == "native":  # beyond the kernel's stack buffers: the batched torch recursion
         path = "torch"
+        with torch.no_grad():
+            Wf = _spd_inverse_dedup(Wf) if cov else Wf
         Wf = 0.5 * (Wf + Wf.transpose(-1, -2))
     if path == "autograd":
         X, U, K, k = _riccati_double_integrator(Wf, muf, x0f, dt, r, vel_weight)
@@ -272,8 +277,9 @@ def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight) -> LqrSolution:
     )
 
 
-def _track_native(W, mu, x0, batch, dt, r, vel_weight) -> LqrSolution:
-    """The compiled kernel on ``W (N, T, d, d)``, ``mu (N, T, d)``, ``x0 (N, 2d)``; gains on first access.
+def _track_native(W, mu, x0, batch, dt, r, vel_weight, cov) -> LqrSolution:
+    """The compiled kernel on ``W (N, T, d, d)`` (covariances with ``cov``), ``mu (N, T, d)``, ``x0 (N, 2d)``;
+    gains on first access.
 
     The gains are recomputed from the inputs when ``K`` or ``k`` is first read, so the inputs are kept: by
     reference with their version counters (an in-place change in between is refused), or copied where
@@ -283,10 +289,12 @@ def _track_native(W, mu, x0, batch, dt, r, vel_weight) -> LqrSolution:
     n = 2 * d
     W, mu, x0 = (v.detach().contiguous() for v in (W, mu, x0))
     lib = native.kernel()
-    X, U, _, bad = native.di_lqr(W, mu, x0, dt, r, vel_weight, gains=False, lib=lib)
-    if bad is not None:
+    X, U, _, fail = native.di_lqr(W, mu, x0, dt, r, vel_weight, gains=False, lib=lib, cov=cov)
+    if fail is not None and fail[0] == "covariance":
+        raise GtnInputError("Sigma_pos: not symmetric positive definite")
+    if fail is not None:
         raise GtnInputError(
-            f"track_gaussians: R + B^T P B is not positive definite for problem {bad} (is the weight PSD?)"
+            f"track_gaussians: R + B^T P B is not positive definite for problem {fail[1]} (is the weight PSD?)"
         )
     saved = []
     for v in (W, mu, x0):
@@ -301,7 +309,7 @@ def _track_native(W, mu, x0, batch, dt, r, vel_weight) -> LqrSolution:
                 "LqrSolution: the tracker's inputs were modified in place after the solve; K and k are computed "
                 "from them on first access (read them before modifying the inputs, or pass copies)"
             )
-        _, _, Kb, _ = native.di_lqr(*(v for v, _ in saved), dt, r, vel_weight, gains=True, lib=lib)
+        _, _, Kb, _ = native.di_lqr(*(v for v, _ in saved), dt, r, vel_weight, gains=True, lib=lib, cov=cov)
         return Kb[..., :n].reshape(*batch, T - 1, d, n), Kb[..., n].reshape(*batch, T - 1, d)
 
     return LqrSolution(x=X.reshape(*batch, T, n), u=U.reshape(*batch, T - 1, d), gains=gains)

@@ -96,7 +96,7 @@ def _build() -> ctypes.CDLL | None:
         return None
     i64, f64p, dbl = ctypes.c_int64, ctypes.POINTER(ctypes.c_double), ctypes.c_double
     lib.gtn_di_lqr.restype = ctypes.c_int
-    lib.gtn_di_lqr.argtypes = [i64, i64, i64, f64p, f64p, f64p, dbl, dbl, dbl, f64p, f64p, f64p,
+    lib.gtn_di_lqr.argtypes = [i64, i64, i64, ctypes.c_int, f64p, f64p, f64p, dbl, dbl, dbl, f64p, f64p, f64p,
                                ctypes.POINTER(i64)]  # fmt: skip
     lib.gtn_check_symmetric.restype = ctypes.c_int
     lib.gtn_check_symmetric.argtypes = [i64, i64, f64p, i64, i64, dbl, ctypes.c_int, ctypes.POINTER(ctypes.c_uint8),
@@ -131,12 +131,15 @@ def di_lqr(
     vel_weight: float,
     gains: bool,
     lib: ctypes.CDLL | None = None,
+    cov: bool = False,
 ):
     """Run the kernel on CPU float64 inputs ``W (N, T, d, d)``, ``mu (N, T, d)``, ``x0 (N, 2d)`` (no grad).
 
-    Returns ``(X (N, T, 2d), U (N, T-1, d), Kb (N, T-1, d, 2d+1) or None, bad)``: ``bad`` is the index of a
-    problem whose ``R + B^T P B`` is not positive definite, or ``None``. ``lib``: the library (default
-    :func:`kernel`), so a solution's deferred gains use the build that solved it.
+    ``W`` holds the weights (precisions; symmetrised as read), or with ``cov`` the covariances (inverted
+    by Cholesky as read, lower triangle). Returns ``(X (N, T, 2d), U (N, T-1, d), Kb (N, T-1, d, 2d+1) or
+    None, fail)``: ``fail`` is ``None``, or ``("covariance", i)`` / ``("hessian", i)`` for a problem ``i`` whose
+    covariance / ``R + B^T P B`` is not positive definite. ``lib``: the library (default :func:`kernel`), so
+    a solution's deferred gains use the build that solved it.
     """
     lib = kernel() if lib is None else lib
     if lib is None:
@@ -149,10 +152,11 @@ def di_lqr(
     Kb = torch.empty(N, T - 1, d, n + 1, dtype=torch.float64) if gains else None
     bad = ctypes.c_int64(-1)
     kp = _ptr(Kb) if gains else ctypes.POINTER(ctypes.c_double)()
-    rc = lib.gtn_di_lqr(N, T, d, _ptr(W), _ptr(mu), _ptr(x0), dt, r, vel_weight, _ptr(X), _ptr(U), kp, bad)
+    rc = lib.gtn_di_lqr(N, T, d, int(cov), _ptr(W), _ptr(mu), _ptr(x0), dt, r, vel_weight, _ptr(X), _ptr(U), kp, bad)
     if rc < 0:
         raise MemoryError("gtn_torch: the native LQR kernel could not allocate its scratch buffer")
-    return X, U, Kb, (int(bad.value) if rc == 1 else None)
+    fail = {0: None, 1: "hessian", 2: "covariance"}[rc]
+    return X, U, Kb, (None if fail is None else (fail, int(bad.value)))
 
 
 def check_scan(flat: torch.Tensor, start: int, chunk: int, rtol: float, definite: str | None, bad: torch.Tensor):
