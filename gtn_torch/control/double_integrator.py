@@ -146,10 +146,12 @@ def track_gaussians(
         r: control weight (finite, > 0).
         vel_weight: optional small weight on velocity (finite, >= 0).
         backend: ``"auto"`` (default): ``"autograd"`` when grad is enabled and an input requires grad,
-            else ``"numpy"`` for at most ``NUMPY_MAX_BATCH`` problems on the CPU, else ``"torch"``.
-            ``"autograd"``: differentiable torch recursion; ``"torch"``: no-grad in-place batched
-            recursion (fastest for large batches); ``"numpy"``: no-grad per-problem numpy/LAPACK loop
-            (fastest for a few problems). All three agree to rounding (tested to 1e-9).
+            else ``"native"`` on the CPU where the kernel builds, else ``"numpy"`` for at most
+            ``NUMPY_MAX_BATCH`` problems on the CPU, else ``"torch"``.
+            ``"autograd"``: differentiable torch recursion; ``"native"``: no-grad compiled kernel
+            (:mod:`gtn_torch.control.native`; fastest at every batch size; ``K`` and ``k`` computed on
+            first access); ``"torch"``: no-grad in-place batched recursion; ``"numpy"``: no-grad
+            per-problem numpy/LAPACK loop. All agree to rounding (tested to 1e-9).
         full_state: Gaussians over ``[pos, vel]`` (see above).
 
     Returns:
