@@ -2,14 +2,25 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+
 import numpy as np
 import pytest
 import torch
 
+from gtn_torch.control import native
 from gtn_torch.control.lqr import double_integrator, lqr_track, track_gaussians
 from gtn_torch.errors import GtnInputError
 
 f64 = torch.float64
+# The compiled kernel is built wherever a C compiler exists (a failed build is then a test failure); without
+# one (or with GTN_NATIVE=0) the pure-torch paths are what "auto" runs, and the kernel's own tests skip.
+HAVE_CC = os.environ.get("GTN_NATIVE", "1") != "0" and any(
+    shutil.which(c) for c in filter(None, (os.environ.get("CC"), "cc", "gcc", "clang"))
+)
+FAST = ("torch", "numpy", "native") if HAVE_CC else ("torch", "numpy")
+needs_kernel = pytest.mark.skipif(not HAVE_CC, reason="no C compiler (or GTN_NATIVE=0): no compiled kernel")
 
 
 def _spd(gen, *shape, eps=0.1):
@@ -179,7 +190,6 @@ def test_gradcheck_track_gaussians():
 
 
 # ---------------------------------------------------------------------------- fast no-grad backends
-from gtn_torch.control import native  # noqa: E402
 from gtn_torch.control.lqr import NUMPY_MAX_BATCH, track_precisions  # noqa: E402
 
 
@@ -204,7 +214,7 @@ def test_backends_agree_and_match_least_squares(vel_weight):
     d, T, dt, r = 3, 9, 0.05, 1e-2
     mu, Sigma, x0 = _gaussian_problem(gen, (2, 3), T, d)
     ref = track_gaussians(mu, Sigma, x0, dt, r, vel_weight, backend="autograd")
-    for backend in ("torch", "numpy", "native", "auto"):
+    for backend in (*FAST, "auto"):
         sol = track_gaussians(mu, Sigma, x0, dt, r, vel_weight, backend=backend)
         _assert_same_solution(sol, ref, 1e-9)
     A, B = double_integrator(d, dt)
@@ -227,7 +237,7 @@ def test_backends_agree_on_benchmark_sized_problem():
     d, T, dt, r = 6, 200, 0.01, 1e-4
     mu, Sigma, x0 = _gaussian_problem(gen, (3,), T, d, scale=0.01)
     ref = track_gaussians(mu, Sigma, x0, dt, r, backend="autograd")
-    for backend in ("torch", "numpy", "native"):
+    for backend in FAST:
         _assert_same_solution(track_gaussians(mu, Sigma, x0, dt, r, backend=backend), ref, 1e-9)
     # and the generic homogeneous Riccati agrees on the trajectory (this problem is ill-conditioned,
     # cond ~ 1e8, so two different recursions agree to ~1e-8, not to 1e-12)
@@ -247,7 +257,7 @@ def test_piecewise_constant_covariances_deduplicated():
     comp = torch.sort(torch.randint(0, K, (T,), generator=gen)).values
     x0 = torch.zeros(d, dtype=f64)
     ref = track_gaussians(mu_k[comp], S_k[comp], x0, 0.02, 1e-3, backend="autograd")
-    for backend in ("torch", "numpy", "native"):
+    for backend in FAST:
         _assert_same_solution(track_gaussians(mu_k[comp], S_k[comp], x0, 0.02, 1e-3, backend=backend), ref, 1e-9)
     # precisions given directly (invert K matrices, index by component) give the same solution
     W_k = torch.linalg.inv(S_k)
@@ -259,10 +269,11 @@ def test_auto_dispatch_and_gradients():
     d, T = 2, 6
     mu, Sigma, x0 = _gaussian_problem(gen, (NUMPY_MAX_BATCH + 1,), T, d)
     small = (mu[:1], Sigma[:1], x0[:1])
-    with torch.no_grad():  # on the CPU without grad, "auto" is the compiled kernel (it builds here)
-        assert native.available()
-        for args in (small, (mu, Sigma, x0)):
-            assert torch.equal(track_gaussians(*args, 0.1, 0.1).x, track_gaussians(*args, 0.1, 0.1, backend="native").x)
+    with torch.no_grad():  # on the CPU without grad, "auto" is the compiled kernel where it builds
+        assert native.available() == HAVE_CC
+        for args, fallback in ((small, "numpy"), ((mu, Sigma, x0), "torch")):
+            want = track_gaussians(*args, 0.1, 0.1, backend="native" if HAVE_CC else fallback).x
+            assert torch.equal(track_gaussians(*args, 0.1, 0.1).x, want)
     # an input that requires grad selects the autograd path; its gradient equals finite differences
     mu_g = mu[:1].clone().requires_grad_()
     sol = track_gaussians(mu_g, Sigma[:1], x0[:1], 0.1, 0.1)
@@ -289,7 +300,7 @@ def test_fast_paths_reject_bad_input():
     mu, Sigma, x0 = _gaussian_problem(gen, (6,), 5, 2)
     bad = Sigma.clone()
     bad[4, 2] = -bad[4, 2]
-    for backend in ("torch", "numpy", "native"):
+    for backend in FAST:
         with pytest.raises(GtnInputError, match="Sigma_pos: not symmetric positive definite"):
             track_gaussians(mu, bad, x0, 0.1, 0.1, backend=backend)
     nan_mu = mu.clone()
@@ -357,7 +368,7 @@ def test_bad_weights_refused():
 
 
 # ---------------------------------------------------------------------------- velocity targets
-@pytest.mark.parametrize("backend", ["auto", "torch", "numpy", "native"])
+@pytest.mark.parametrize("backend", ["auto", *FAST])
 def test_full_state_targets_match_least_squares(backend):
     """Gaussians over [position, velocity] (cross-covariances included) against the dense KKT solution."""
     gen = torch.Generator().manual_seed(31)
@@ -457,6 +468,7 @@ def test_vectorised_cholesky_check_matches_lapack(k):
 
 
 # ---------------------------------------------------------------------------- the compiled kernel
+@needs_kernel
 @pytest.mark.parametrize("d", [1, 2, 3, 4, 6, 7])
 def test_native_kernel_matches_torch_paths_for_every_dimension(d):
     """Specialised (d = 1, 2, 3, 6, 7) and generic (d = 4) builds, a batch that is not a multiple of the
@@ -477,6 +489,7 @@ def test_native_kernel_matches_torch_paths_for_every_dimension(d):
     _assert_same_solution(shared, track_precisions(mu[:3], W[0], x0[:3, :d], dt, r, backend="numpy"), 1e-9)
 
 
+@needs_kernel
 def test_native_gains_are_lazy_and_refuse_modified_inputs():
     gen = torch.Generator().manual_seed(50)
     mu, Sigma, x0 = _gaussian_problem(gen, (9,), 10, 3)
@@ -509,6 +522,7 @@ def test_native_gains_are_lazy_and_refuse_modified_inputs():
         _assert_same_solution(sol, ref, 1e-9)
 
 
+@needs_kernel
 def test_fallback_when_the_kernel_is_unavailable(monkeypatch):
     """Without the kernel (no compiler, GTN_NATIVE=0), "auto" runs the pure-torch paths to the same result,
     and a forced "native" is refused by name."""
@@ -524,6 +538,7 @@ def test_fallback_when_the_kernel_is_unavailable(monkeypatch):
         track_gaussians(mu, Sigma, x0, 0.05, 1e-2, backend="native")
 
 
+@needs_kernel
 def test_native_and_torch_input_checks_agree(monkeypatch):
     """The compiled symmetric / PSD scan against the torch one (riccati.check_symmetric's two paths): the same
     verdicts and messages over chunks, including a singular PSD matrix, rounding-level asymmetry, an indefinite
@@ -566,6 +581,7 @@ def test_native_and_torch_input_checks_agree(monkeypatch):
     assert verdict(cases["ok"], "semi") == "ok" and "definite" in verdict(cases["ok"], "strict")
 
 
+@needs_kernel
 @pytest.mark.parametrize("k", [1, 3, 4, 6, 7])
 def test_native_spd_inverse_matches_lapack(k):
     gen = torch.Generator().manual_seed(60 + k)
