@@ -592,3 +592,12 @@ def test_native_spd_inverse_matches_lapack(k):
     assert torch.equal(inv, inv.transpose(-1, -2))
     M[13] = -M[13]
     assert native.spd_inverse(M) == (None, 13)
+
+
+def test_dimensions_beyond_the_kernel_take_the_torch_path():
+    gen = torch.Generator().manual_seed(70)
+    d = native.MAX_DIM + 1
+    mu, Sigma, x0 = _gaussian_problem(gen, (3,), 5, d, scale=0.1)
+    ref = track_gaussians(mu, Sigma, x0, 0.05, 1e-2, backend="autograd")
+    _assert_same_solution(track_gaussians(mu, Sigma, x0, 0.05, 1e-2), ref, 1e-9)
+    _assert_same_solution(track_precisions(mu, torch.linalg.inv(Sigma), x0, 0.05, 1e-2), ref, 1e-9)

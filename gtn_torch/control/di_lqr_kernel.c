@@ -21,6 +21,9 @@
 #include <string.h>
 
 #define LANES 8
+/* Largest matrix dimension: the per-step work arrays live on the stack (~20 KB at this size, safe on small
+ * thread stacks); larger problems take the pure-torch paths (native.MAX_DIM). */
+#define KMAX 16
 typedef double vd __attribute__((vector_size(LANES * sizeof(double))));
 
 static vd splat(double v) {
@@ -54,7 +57,7 @@ INLINE int load_weight(const int64_t d, int cov, const double *W, const int64_t 
             }
         return 0;
     }
-    vd Lm[64 * 65 / 2], Li[64 * 65 / 2]; /* packed lower triangles of L and L^-1 */
+    vd Lm[KMAX * (KMAX + 1) / 2], Li[KMAX * (KMAX + 1) / 2]; /* packed lower triangles of L and L^-1 */
     for (int64_t j = 0; j < d; ++j) {
         vd piv;
         for (int l = 0; l < LANES; ++l) piv[l] = Wp[l][j * d + j];
@@ -129,7 +132,7 @@ INLINE int di_lqr_body(const int64_t d, int cov, int64_t N, int64_t T, const dou
 #define LOAD_COST(t)                                                                                        \
     do {                                                                                                    \
         status = load_weight(d, cov, W, pl, T, (t), Wt, bad);                                               \
-        vd m[64];                                                                                           \
+        vd m[KMAX];                                                                                         \
         for (int64_t j = 0; j < d; ++j)                                                                     \
             for (int l = 0; l < LANES; ++l) m[j][l] = mu[(pl[l] * T + (t)) * d + j];                        \
         for (int64_t i = 0; i < d; ++i) {                                                                   \
@@ -274,7 +277,7 @@ INLINE int di_lqr_body(const int64_t d, int cov, int64_t N, int64_t T, const dou
 
 /* Returns 0 on success, 1 when B'^T P B' + r / dt^2 I is not positive definite for some problem (its index in
  * *bad), 2 when (cov != 0: W holds covariances) a covariance is not positive definite (its problem in *bad), -1
- * when scratch memory cannot be allocated or d > 64. K may be NULL (gains not wanted). */
+ * when scratch memory cannot be allocated or d > KMAX. K may be NULL (gains not wanted). */
 int gtn_di_lqr(int64_t N, int64_t T, int64_t d, int cov, const double *W, const double *mu, const double *x0,
                double dt, double r, double vel_weight, double *X, double *U, double *K, int64_t *bad) {
 #define CASE(D) \
@@ -287,7 +290,7 @@ int gtn_di_lqr(int64_t N, int64_t T, int64_t d, int cov, const double *W, const 
         CASE(6)
         CASE(7)
     default:
-        if (d > 64) return -1;
+        if (d > KMAX) return -1;
         return di_lqr_body(d, cov, N, T, W, mu, x0, dt, r, vel_weight, X, U, K, bad);
     }
 #undef CASE
@@ -323,13 +326,13 @@ static double absmax(const double *x, int64_t len) {
  * on, in chunks of `chunk` matrices with tolerance rtol * max(max |entry| of the chunk, 1e-300). Returns 0 when
  * all pass; 1 when a chunk holds an asymmetric matrix (its tolerance in *tol_out); 2 when a Cholesky of
  * M + shift I fails for some matrices of a chunk (flagged in bad[], the chunk's end in *stop, its tolerance in
- * *tol_out; shift = tol for definite = 1 "semi", 0 for definite = 2 "strict"); -1 for k > 64. definite = 0
+ * *tol_out; shift = tol for definite = 1 "semi", 0 for definite = 2 "strict"); -1 for k > KMAX. definite = 0
  * checks symmetry only. Only the lower triangle enters the Cholesky, as in riccati.cholesky_fails; LANES
  * matrices are checked at once, one per vector lane. */
 INLINE int check_body(const int64_t k, int64_t nmat, const double *M, int64_t c_start, int64_t chunk, double rtol,
                       int definite, uint8_t *bad, double *tol_out, int64_t *stop) {
     const int64_t kk = k * k;
-    vd Lm[64 * 65 / 2]; /* packed lower triangle: row i starts at i (i + 1) / 2 */
+    vd Lm[KMAX * (KMAX + 1) / 2]; /* packed lower triangle: row i starts at i (i + 1) / 2 */
     for (int64_t c0 = c_start; c0 < nmat; c0 += chunk) {
         int64_t c1 = c0 + chunk < nmat ? c0 + chunk : nmat;
         double tol = rtol * fmax(absmax(M + c0 * kk, (c1 - c0) * kk), 1e-300);
@@ -405,7 +408,7 @@ int gtn_check_symmetric(int64_t nmat, int64_t k, const double *M, int64_t c_star
         CASE(6)
         CASE(7)
     default:
-        if (k > 64) return -1;
+        if (k > KMAX) return -1;
         return check_body(k, nmat, M, c_start, chunk, rtol, definite, bad, tol_out, stop);
     }
 #undef CASE
@@ -413,10 +416,10 @@ int gtn_check_symmetric(int64_t nmat, int64_t k, const double *M, int64_t c_star
 
 /* Inverses of symmetric positive definite matrices M (nmat, k, k) into out (nmat, k, k): Cholesky M = L L^T
  * (lower triangle read, as LAPACK's potrf with uplo = L), then M^-1 = L^-T L^-1, LANES matrices at once.
- * Returns 0, or 1 when some matrix is not positive definite (one of them in *bad), -1 for k > 64. */
+ * Returns 0, or 1 when some matrix is not positive definite (one of them in *bad), -1 for k > KMAX. */
 INLINE int spd_inverse_body(const int64_t k, int64_t nmat, const double *M, double *out, int64_t *bad) {
     const int64_t kk = k * k;
-    vd Lm[64 * 65 / 2], Li[64 * 65 / 2]; /* packed lower triangles of L and L^-1 */
+    vd Lm[KMAX * (KMAX + 1) / 2], Li[KMAX * (KMAX + 1) / 2]; /* packed lower triangles of L and L^-1 */
     for (int64_t q0 = 0; q0 < nmat; q0 += LANES) {
         const double *A[LANES];
         for (int l = 0; l < LANES; ++l) A[l] = M + (q0 + l < nmat ? q0 + l : nmat - 1) * kk;
@@ -478,7 +481,7 @@ int gtn_spd_inverse(int64_t nmat, int64_t k, const double *M, double *out, int64
         CASE(6)
         CASE(7)
     default:
-        if (k > 64) return -1;
+        if (k > KMAX) return -1;
         return spd_inverse_body(k, nmat, M, out, bad);
     }
 #undef CASE

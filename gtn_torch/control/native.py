@@ -28,8 +28,8 @@ __all__ = ["available", "check_scan", "di_lqr", "kernel", "spd_inverse"]
 
 _SOURCE = Path(__file__).with_name("di_lqr_kernel.c")
 _FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-shared", "-fPIC", "-std=gnu11")
-# The kernel keeps one step's means on the stack (vd m[64]) and its check a 64 x 64 factor.
-MAX_DIM = 64
+# Largest d (and check / inverse size k) the kernel takes: its work arrays are on the stack (KMAX in the C file).
+MAX_DIM = 16
 _state: dict = {}
 
 
