@@ -3,10 +3,11 @@
 State ``x = [pos (d), vel (d)]``, control = acceleration, ``R = r I``, exact zero-order hold
 (:func:`double_integrator`). ``track_gaussians`` / ``track_precisions`` dispatch between implementations
 of the same Riccati recursion as :func:`gtn_torch.control.riccati.lqr_track` (``backend="auto"``): the
-differentiable torch one whenever an input requires grad, a no-grad numpy/LAPACK loop for at most
-``NUMPY_MAX_BATCH`` problems (per-op cost ~1 us instead of torch's ~5-8 us), and a no-grad in-place
-batched torch one otherwise. Products with ``A`` and ``B`` are block additions, never matmuls.
-Every tensor is made on the inputs' device (float64).
+differentiable torch one whenever an input requires grad; on the CPU without grad the compiled kernel
+(:mod:`gtn_torch.control.native`, C vectorised across problems) where it builds; otherwise a no-grad
+numpy/LAPACK loop for at most ``NUMPY_MAX_BATCH`` problems (per-op cost ~1 us instead of torch's ~5-8 us)
+and a no-grad in-place batched torch one for more. Products with ``A`` and ``B`` are block additions,
+never matmuls. Every tensor is made on the inputs' device (float64).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 from scipy.linalg import lapack
 
+from gtn_torch.control import native
 from gtn_torch.control.riccati import LqrSolution, _as_f64, _expect, check_positive_scalar, check_symmetric
 from gtn_torch.errors import GtnInputError
 
@@ -51,7 +53,7 @@ def double_integrator(
     return A, B
 
 
-BACKENDS = ("auto", "autograd", "torch", "numpy")
+BACKENDS = ("auto", "autograd", "torch", "numpy", "native")
 # "auto" picks numpy up to this batch size (no-grad only): its per-op cost is ~1 us against torch's ~5-8 us,
 # and it loops over problems, so it loses once the batch amortises torch's dispatch (measured crossover).
 NUMPY_MAX_BATCH = 4
@@ -61,15 +63,20 @@ def _choose_backend(backend: str, nb: int, tensors) -> str:
     if backend not in BACKENDS:
         raise GtnInputError(f"backend: expected one of {BACKENDS}, got {backend!r}")
     needs_grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+    on_cpu = all(t.device.type == "cpu" for t in tensors)  # numpy / C would move accelerator data to the host
     if backend == "auto":
         if needs_grad:
             return "autograd"
-        on_cpu = all(t.device.type == "cpu" for t in tensors)  # numpy would move accelerator data to the host
+        if on_cpu and native.available():
+            return "native"
         return "numpy" if nb <= NUMPY_MAX_BATCH and on_cpu else "torch"
     if needs_grad and backend != "autograd":
         raise GtnInputError(
             f"backend: {backend!r} is not differentiable but an input requires grad; use 'autograd' or 'auto'"
         )
+    if backend == "native" and not (on_cpu and native.available()):
+        why = "its inputs are not on the CPU" if not on_cpu else "the compiled kernel is unavailable (see native.py)"
+        raise GtnInputError(f"backend: 'native' cannot run here: {why}; use 'auto'")
     return backend
 
 
@@ -139,10 +146,12 @@ def track_gaussians(
         r: control weight (finite, > 0).
         vel_weight: optional small weight on velocity (finite, >= 0).
         backend: ``"auto"`` (default): ``"autograd"`` when grad is enabled and an input requires grad,
-            else ``"numpy"`` for at most ``NUMPY_MAX_BATCH`` problems on the CPU, else ``"torch"``.
-            ``"autograd"``: differentiable torch recursion; ``"torch"``: no-grad in-place batched
-            recursion (fastest for large batches); ``"numpy"``: no-grad per-problem numpy/LAPACK loop
-            (fastest for a few problems). All three agree to rounding (tested to 1e-9).
+            else ``"native"`` on the CPU where the kernel builds, else ``"numpy"`` for at most
+            ``NUMPY_MAX_BATCH`` problems on the CPU, else ``"torch"``.
+            ``"autograd"``: differentiable torch recursion; ``"native"``: no-grad compiled kernel
+            (:mod:`gtn_torch.control.native`; fastest at every batch size; ``K`` and ``k`` computed on
+            first access); ``"torch"``: no-grad in-place batched recursion; ``"numpy"``: no-grad
+            per-problem numpy/LAPACK loop. All agree to rounding (tested to 1e-9).
         full_state: Gaussians over ``[pos, vel]`` (see above).
 
     Returns:
@@ -159,6 +168,8 @@ def track_gaussians(
     path = _choose_backend(backend, math.prod(batch), (mu_pos, Sigma_pos, x0))
     if full_state:
         path = "autograd"
+    if path == "native":  # the kernel inverts each covariance as it reads it (Cholesky, vectorised)
+        return _track(path, mu_pos, Sigma_pos, x0, batch, dt, r, vel_weight, cov=True)
     if path == "autograd":
         L, info = torch.linalg.cholesky_ex(Sigma_pos)
         if bool((info != 0).any()):
@@ -206,7 +217,8 @@ def track_precisions(
     path = _choose_backend(backend, math.prod(batch), (mu_pos, W_pos, x0))
     if full_state:
         path = "autograd"
-    W = 0.5 * (W_pos + W_pos.transpose(-1, -2))
+    # the kernel symmetrises each weight as it reads it (the same 0.5 (W + W^T))
+    W = W_pos if path == "native" else 0.5 * (W_pos + W_pos.transpose(-1, -2))
     return _track(path, mu_pos, W, x0, batch, dt, r, vel_weight)
 
 
@@ -223,23 +235,36 @@ def _spd_inverse_dedup(Sigma: torch.Tensor) -> torch.Tensor:
     if flat.shape[0] > 1:
         new[1:] = (flat[1:] != flat[:-1]).flatten(1).any(1)
     uniq = flat[new]
-    L, info = torch.linalg.cholesky_ex(uniq)
-    if bool((info != 0).any()):
-        raise GtnInputError("Sigma_pos: not symmetric positive definite")
-    eye = torch.eye(d, dtype=torch.float64, device=flat.device)
+    if flat.device.type == "cpu" and d <= native.MAX_DIM and native.available():
+        Wu, bad = native.spd_inverse(uniq)  # vectorised across matrices: LAPACK costs ~1 us per 6 x 6
+        if bad is not None:
+            raise GtnInputError("Sigma_pos: not symmetric positive definite")
+    else:
+        L, info = torch.linalg.cholesky_ex(uniq)
+        if bool((info != 0).any()):
+            raise GtnInputError("Sigma_pos: not symmetric positive definite")
+        eye = torch.eye(d, dtype=torch.float64, device=flat.device)
+        Wu = torch.cholesky_solve(eye.expand_as(uniq), L)
     if uniq.shape[0] == flat.shape[0]:
-        return torch.cholesky_solve(eye.expand_as(uniq), L).reshape(shape)
-    Wu = torch.cholesky_solve(eye.expand_as(uniq), L)
+        return Wu.reshape(shape)
     return Wu[torch.cumsum(new, 0) - 1].reshape(shape)
 
 
-def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight) -> LqrSolution:
+def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight, cov: bool = False) -> LqrSolution:
+    """Flatten the batch and run ``path``; ``cov``: ``W`` holds covariances (``"native"`` only)."""
     T, k = mu_pos.shape[-2:]
     d = x0.shape[-1] // 2  # k == d, or k == 2 d for full-state targets
     nb = math.prod(batch)
     Wf = W.expand(*batch, T, k, k).reshape(nb, T, k, k)
     muf = mu_pos.expand(*batch, T, k).reshape(nb, T, k)
     x0f = x0.expand(*batch, 2 * d).reshape(nb, 2 * d)
+    if path == "native" and d <= native.MAX_DIM:
+        return _track_native(Wf, muf, x0f, batch, dt, r, vel_weight, cov)
+    if path == "native":  # beyond the kernel's stack buffers: the batched torch recursion
+        path = "torch"
+        with torch.no_grad():
+            Wf = _spd_inverse_dedup(Wf) if cov else Wf
+        Wf = 0.5 * (Wf + Wf.transpose(-1, -2))
     if path == "autograd":
         X, U, K, k = _riccati_double_integrator(Wf, muf, x0f, dt, r, vel_weight)
     elif path == "torch":
@@ -252,6 +277,44 @@ def _track(path, mu_pos, W, x0, batch, dt, r, vel_weight) -> LqrSolution:
         K=K.reshape(*batch, T - 1, d, 2 * d),
         k=k.reshape(*batch, T - 1, d),
     )
+
+
+def _track_native(W, mu, x0, batch, dt, r, vel_weight, cov) -> LqrSolution:
+    """The compiled kernel on ``W (N, T, d, d)`` (covariances with ``cov``), ``mu (N, T, d)``, ``x0 (N, 2d)``;
+    gains on first access.
+
+    The gains are recomputed from the inputs when ``K`` or ``k`` is first read, so the inputs are kept: by
+    reference with their version counters (an in-place change in between is refused), or copied where
+    they cannot be tracked (inference-mode tensors).
+    """
+    N, T, d, _ = W.shape
+    n = 2 * d
+    W, mu, x0 = (v.detach().contiguous() for v in (W, mu, x0))
+    lib = native.kernel()
+    X, U, _, fail = native.di_lqr(W, mu, x0, dt, r, vel_weight, gains=False, lib=lib, cov=cov)
+    if fail is not None and fail[0] == "covariance":
+        raise GtnInputError("Sigma_pos: not symmetric positive definite")
+    if fail is not None:
+        raise GtnInputError(
+            f"track_gaussians: R + B^T P B is not positive definite for problem {fail[1]} (is the weight PSD?)"
+        )
+    saved = []
+    for v in (W, mu, x0):
+        try:
+            saved.append((v, v._version))
+        except RuntimeError:  # inference tensors have no version counter
+            saved.append((v.clone(), None))
+
+    def gains():
+        if any(ver is not None and v._version != ver for v, ver in saved):
+            raise RuntimeError(
+                "LqrSolution: the tracker's inputs were modified in place after the solve; K and k are computed "
+                "from them on first access (read them before modifying the inputs, or pass copies)"
+            )
+        _, _, Kb, _ = native.di_lqr(*(v for v, _ in saved), dt, r, vel_weight, gains=True, lib=lib, cov=cov)
+        return Kb[..., :n].reshape(*batch, T - 1, d, n), Kb[..., n].reshape(*batch, T - 1, d)
+
+    return LqrSolution(x=X.reshape(*batch, T, n), u=U.reshape(*batch, T - 1, d), gains=gains)
 
 
 def _riccati_double_integrator(W, mu, x0, dt, r, vel_weight):
