@@ -14,7 +14,8 @@ Measured (median wall ms, plus process CPU ms because the development machine is
 * batched LQR throughput 1..1024 (``benchmarks/lqr.py``) vs the per-problem numpy loop.
 
 Run: ``python benchmarks/skill_model.py [--quick] [--threads 1]``. The LAST line is one JSON object with
-fit_ms, retrieve_ms, lqr_1024_ms (lqr_64_ms with --quick), lqr_speedup_vs_numpy and the reference figures.
+fit_ms, retrieve_ms, the reference figures and every key of ``lqr_benchmark`` (lqr_1024_ms or lqr_64_ms with
+--quick, lqr_speedup_vs_numpy, lqr_speedup_vs_batched_numpy, ...).
 """
 
 from __future__ import annotations
@@ -200,10 +201,9 @@ def main() -> None:
     print("  top self time: " + "; ".join(f"{n} {t} ms x{c}" for n, t, c in prof["top_tottime"][:6]))
     print()
 
-    batches = tuple(x for x in lqr_bench.BATCHES if x <= 64) if args.quick else lqr_bench.BATCHES
-    print("batched LQR (T=200, d=6, n=12, m=6; track_precisions vs per-problem numpy Riccati):")
-    rows, np_per = lqr_bench.run_table(batches, repeats=rep, numpy_subset=8 if args.quick else 16, gaussians=False)
-    big = max(batches)
+    print("batched LQR (T=200, d=6, n=12, m=6; benchmarks/lqr.py's lqr_benchmark):")
+    lqr = lqr_bench.lqr_benchmark(args.quick)
+    print()
     out = {
         "fit_ms": round(fit_wall, 2),
         "fit_cpu_ms": round(fit_cpu, 2),
@@ -214,10 +214,7 @@ def main() -> None:
         "retrieve_ms": round(ret_wall, 3),
         "retrieve_cpu_ms": round(ret_cpu, 3),
         "numpy_retrieve_ms": round(npr_wall, 3),
-        f"lqr_{big}_ms": round(rows[big]["prec[auto]"], 3),
-        "lqr_1_ms": round(rows[1]["prec[auto]"], 3),
-        "numpy_lqr_per_problem_ms": round(np_per, 4),
-        "lqr_speedup_vs_numpy": round(np_per * big / rows[big]["prec[auto]"], 2),
+        **{k: v for k, v in lqr.items() if k != "threads"},
         "quick": bool(args.quick),
         "threads": args.threads,
         "load_avg": round(os.getloadavg()[0], 2),
