@@ -85,11 +85,20 @@ def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float,
     return float(x.mean()), float(half), n
 
 
+#: Table order: the paper's method, its ablations, the baselines; other names (variants) after them.
+METHOD_ORDER = ("gtn", "ful", "tph", "tmp", "man")
+
+
+def _method_rank(method: str) -> tuple[int, str]:
+    return (METHOD_ORDER.index(method) if method in METHOD_ORDER else len(METHOD_ORDER), method)
+
+
 def group(summaries: Iterable[dict]) -> dict[tuple[str, str], list[dict]]:
     out: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for s in summaries:
         out[(s["task"], s["method"])].append(s)
-    return {k: sorted(v, key=lambda r: r["seed"]) for k, v in sorted(out.items())}
+    keys = sorted(out, key=lambda k: (k[0], _method_rank(k[1])))
+    return {k: sorted(out[k], key=lambda r: r["seed"]) for k in keys}
 
 
 def _one(runs: Sequence[dict], key: str) -> Any:
@@ -253,11 +262,13 @@ def plot_fig8(groups: dict[tuple[str, str], list[dict]], path: Path) -> None:
     fig, axes = plt.subplots(2, len(tasks), figsize=(5.5 * len(tasks), 7), dpi=100, squeeze=False)
     for col, task in enumerate(tasks):
         ax_in, ax_conf = axes[0, col], axes[1, col]
-        for colour, method in enumerate(sorted(m for t, m in groups if t == task)):
+        methods = sorted({m for _, m in groups}, key=_method_rank)
+        for method in (m for t, m in groups if t == task):
+            colour = methods.index(method)  # one colour per method in every panel
             runs = groups[(task, method)]
             n_blocks = max(len(r["blocks"]) for r in runs)
-            if n_blocks == 0:  # a method without a learning phase (TMP, MAN) asks nobody
-                continue
+            if n_blocks == 0 or not any(r.get("human_inputs") for r in runs):
+                continue  # a method that learns nothing from a human (TMP, MAN) has no curve
             x = np.arange(n_blocks)
             for series, key, style in (("skill", "inputs_network", "-o"), ("branch", "inputs_branch", "--s")):
                 stats_ = [mean_ci([r["blocks"][b][key] for r in runs if b < len(r["blocks"])]) for b in x]

@@ -84,7 +84,7 @@ sweep = nb(
         ),
         (
             "code",
-            "import json, os\nfrom pathlib import Path\nimport matplotlib.pyplot as plt\nfrom IPython.display import Image, Markdown, display\nimport gtn_torch\nfrom gtn_torch.reporting import markdown_from_results, report\nROOT = Path(gtn_torch.__file__).resolve().parents[1]\nSWEEP = os.environ.get('GTN_SWEEP_DIR')\nif SWEEP:\n    results = report(Path(SWEEP))\n    fig8 = Path(SWEEP) / 'fig8.png'\nelse:\n    RESULTS = ROOT / 'docs' / 'results'\n    results = json.loads((RESULTS / 'table1.json').read_text())\n    fig8 = RESULTS / 'fig8.png'\ndisplay(Markdown(markdown_from_results(results)))",
+            "import json, os\nfrom pathlib import Path\nimport matplotlib.pyplot as plt\nfrom IPython.display import Image, Markdown, display\nimport gtn_torch\nfrom gtn_torch.reporting import markdown_from_results, report\nROOT = Path(gtn_torch.__file__).resolve().parents[1]\nSWEEP = os.environ.get('GTN_SWEEP_DIR')\nif SWEEP:\n    results = report(Path(SWEEP))\n    fig8 = Path(SWEEP) / 'fig8.png'\nelse:\n    RESULTS = ROOT / 'docs' / 'results'\n    results = json.loads((RESULTS / 'table1.json').read_text())\n    fig8 = RESULTS / 'fig8.png'\n    print('reading docs/results/table1.json')\ndisplay(Markdown(markdown_from_results(results)))",
         ),
         ("code", "display(Image(filename=str(fig8)))"),
         (
@@ -95,7 +95,15 @@ sweep = nb(
 )
 
 
-NOTEBOOKS = (("01_learn_a_skill", learn), ("02_teach_a_network", teach), ("03_analyse_a_sweep", sweep))
+sys.path.insert(0, str(out))
+from build_finetune_notebook import build as finetune  # noqa: E402 - notebook 04 has its own builder
+
+NOTEBOOKS = (
+    ("01_learn_a_skill", learn),
+    ("02_teach_a_network", teach),
+    ("03_analyse_a_sweep", sweep),
+    ("04_finetune_a_skill", finetune()),
+)
 
 
 def execute(path: Path) -> None:

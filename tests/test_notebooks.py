@@ -58,7 +58,7 @@ def test_analyse_a_sweep_notebook(tmp_path):
 def test_analyse_notebook_reads_the_committed_results_by_default(tmp_path):
     nb = run_notebook("03_analyse_a_sweep.ipynb", {"MPLBACKEND": "Agg"}, tmp_path)
     text = outputs_text(nb)
-    assert "reading docs/results/table1_learned_skills.md" in text and "('bin_sorting', 'gtn')" in text
+    assert "reading docs/results/table1.json" in text and "('bin_sorting', 'gtn')" in text
 
 
 @pytest.mark.parametrize("name", sorted(p.name for p in NOTEBOOKS.glob("*.ipynb")))
