@@ -7,6 +7,7 @@ defaults:
   - selector/branch: bayesian    # logistic: the paper's (docs/results/tuning.md says why)
   - selector/edge: bayesian
   - protocol: default
+  - skill_model: tp_hsmm  # the skill model's fit (configs/skill_model)
   - operator: simulated
   - backend: mujoco
   - logger: tensorboard
@@ -22,7 +23,6 @@ skills:
   demos_per_branch: 2
   demo_seed: ${seed}       # each seed records its own demonstrations
   cache_dir: ${oc.env:GTN_CACHE,${hydra:runtime.cwd}/data_cache}
-  fit: {max_iter: 50, reg: 1.0e-5, shrinkage: 0.5}
   retrieval: {}
 
 coordinator:

@@ -62,7 +62,7 @@ def run(cfg: DictConfig, overrides: list[str] | None = None) -> dict:
         app.skills,
         demos,
         retrieval=OmegaConf.to_container(cfg.skills.retrieval, resolve=True),
-        **OmegaConf.to_container(cfg.skills.fit, resolve=True),
+        fitter=instantiate(cfg.skill_model),
     )
     skill_fit_s = time.perf_counter() - t0
     library.save(out_dir / "skills")

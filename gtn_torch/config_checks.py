@@ -176,14 +176,14 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
         raise GtnInputError(f"config: skills.executor must be one of {list(EXECUTORS)}, got {executor!r}")
     _int(cfg, "skills.demos_per_branch", minimum=1)
     _int(cfg, "skills.demo_seed", minimum=0)
-    fit = _mapping(cfg, "skills.fit", {})
+    fit = _mapping(cfg, "skill_model", {})
     if "max_iter" in fit:
-        _int(cfg, "skills.fit.max_iter", minimum=1)
+        _int(cfg, "skill_model.max_iter", minimum=1)
     for key in ("reg", "shrinkage"):
-        if key in fit and _number(cfg, f"skills.fit.{key}") < 0:
-            raise GtnInputError(f"config: skills.fit.{key} must be >= 0, got {fit[key]}")
+        if key in fit and _number(cfg, f"skill_model.{key}") < 0:
+            raise GtnInputError(f"config: skill_model.{key} must be >= 0, got {fit[key]}")
     if "shrinkage" in fit and fit["shrinkage"] > 1:
-        raise GtnInputError(f"config: skills.fit.shrinkage must be in [0, 1], got {fit['shrinkage']}")
+        raise GtnInputError(f"config: skill_model.shrinkage must be in [0, 1], got {fit['shrinkage']}")
     _mapping(cfg, "skills.retrieval", {})
 
     _check_known_keys(cfg, "coordinator", {f.name for f in dataclasses.fields(CoordinatorConfig)})

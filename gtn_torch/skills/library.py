@@ -10,7 +10,7 @@ import dataclasses
 import json
 import os
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -215,12 +215,15 @@ class SkillLibrary:
         specs: Mapping[str, SkillSpec],
         recordings: Sequence[Any],
         retrieval: Mapping[str, Any] | None = None,
+        fitter: Callable[..., TPHSMM] | None = None,
         **fit_kwargs: Any,
     ) -> SkillLibrary:
         """Learn every skill of ``specs`` from ``recordings`` (see :func:`skill_demos_from_recordings`).
 
-        ``fit_kwargs`` go to :meth:`TPHSMM.fit` (defaults: ``lever_arm_rad`` from :func:`frame_lever_arms`,
-        ``frame_reg`` START_FRAME_ORIENTATION_VAR on the start-pose frame's orientation); ``retrieval`` on
+        ``fitter(demos, spec, **kwargs)`` learns one skill (default :meth:`TPHSMM.fit`; a config's
+        ``skill_model`` instantiated as a partial). ``fit_kwargs`` go to it (defaults: ``lever_arm_rad``
+        from :func:`frame_lever_arms`, ``frame_reg`` START_FRAME_ORIENTATION_VAR on the start-pose frame's
+        orientation); ``retrieval`` on
         top of :data:`DEFAULT_RETRIEVAL`. A skill whose demos all start holding one of its objects
         (:func:`held_object_of`) is learned as that object's carried point (:func:`carried_point_demo`).
 
@@ -249,7 +252,7 @@ class SkillLibrary:
                 freg = torch.zeros(spec.n_frames, 7, dtype=torch.float64)
                 freg[0, 3:6] = START_FRAME_ORIENTATION_VAR
                 extra["frame_reg"] = freg
-            models[name] = TPHSMM.fit(demos, spec, **{**extra, **fit_kwargs})
+            models[name] = (fitter or TPHSMM.fit)(demos, spec, **{**extra, **fit_kwargs})
             times[name] = time.perf_counter() - t0
         library = cls(specs, models, retrieval, held, carry_rot)
         library.fit_times_s = times
