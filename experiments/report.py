@@ -27,6 +27,17 @@ def machine() -> str:
     return f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, no GPU"
 
 
+def code_commit(sweep_dir: Path) -> str | None:
+    """The commit of the checkout the sweep ran in (the sweep directory lies inside it), if any."""
+    import subprocess
+
+    try:
+        out = subprocess.run(["git", "-C", str(sweep_dir), "rev-parse", "HEAD"], capture_output=True, text=True)
+    except OSError:
+        return None
+    return out.stdout.strip() or None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("sweep_dirs", type=Path, nargs="*", help="sweep directories of experiments/run.py")
@@ -39,7 +50,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.from_json is not None:
             results = json.loads(args.from_json.read_text())
         elif args.sweep_dirs:
-            meta = {"command": "python experiments/report.py " + " ".join(sys.argv[1:]), "machine": machine()}
+            meta = {
+                "command": "python experiments/report.py " + " ".join(sys.argv[1:] if argv is None else argv),
+                "machine": machine(),
+                "code_commit": code_commit(args.sweep_dirs[0]),
+            }
             if args.wall_s is not None:
                 meta["grid_wall_s"] = args.wall_s
             results = report(args.sweep_dirs, args.out, meta=meta)
