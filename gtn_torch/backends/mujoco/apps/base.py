@@ -16,8 +16,10 @@ A cell is a package ``apps/<cell>/`` whose modules each hold one concern (see ``
 from __future__ import annotations
 
 import abc
+import dataclasses
 from collections.abc import Callable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import torch
@@ -120,6 +122,77 @@ class CellApplication(Application):
 
         inner = MujocoBackend(self.scene_spec())
         return CellBackend(inner, fixtures=tuple(self.fixture_poses()), perceive=self.perceive)
+
+
+@dataclasses.dataclass(frozen=True)
+class CellModules:
+    """The modules of one cell package, one concern each (see the module docstring)."""
+
+    instances: ModuleType
+    perception: ModuleType
+    rules: ModuleType
+    scene: ModuleType
+    skills: ModuleType
+    success: ModuleType
+    describe: ModuleType
+
+
+class ModularCell(CellApplication):
+    """A cell whose concerns live in the modules of :class:`CellModules` (``modules``, a class
+    attribute): every hook of :class:`CellApplication` delegates to the module that owns it."""
+
+    modules: ClassVar[CellModules]
+
+    @classmethod
+    def default_params(cls) -> dict[str, Any]:
+        return cls.modules.instances.default_params()
+
+    @classmethod
+    def skill_specs(cls) -> dict[str, SkillSpec]:
+        return cls.modules.skills.skill_specs()
+
+    @classmethod
+    def fixture_poses(cls) -> dict[str, np.ndarray]:
+        return cls.modules.scene.fixture_poses()
+
+    @classmethod
+    def scene_spec(cls) -> SceneSpec:
+        return cls.modules.scene.scene_spec()
+
+    @property
+    def fact_schema(self) -> dict[str, Any]:
+        return dict(self.modules.perception.FACT_SCHEMA)
+
+    @property
+    def tolerances(self) -> dict[str, float]:
+        return self.modules.success.tolerances()
+
+    def perceive(self, state: State, memory: dict, instance: TaskInstance | None) -> dict[str, Any]:
+        return self.modules.perception.perceive(state, memory, instance)
+
+    def sample_instance(self, seed: int) -> TaskInstance:
+        return self.modules.instances.sample_instance(self.params, seed)
+
+    def is_solved(self, state: State, goal: State) -> bool:
+        return self.modules.success.is_solved(state, goal, self.tolerances)
+
+    def is_failed(self, state: State, goal: State) -> bool:
+        return self.modules.success.is_failed(state, goal, self.tolerances)
+
+    def next_skill(self, state: State, goal: State) -> tuple[str, str]:
+        return self.modules.rules.next_skill(state, goal)
+
+    def effect_reached(self, skill: str, branch: str, before: State, after: State) -> bool:
+        return self.modules.success.effect_reached(skill, branch, before, after, self.tolerances)
+
+    def script(self, skill: str, branch: str, state: State, goal: State, v: Variation) -> list[Waypoint]:
+        return self.modules.skills.script(skill, branch, state, goal, v)
+
+    def describe(self, state: State, goal: State) -> list[str]:
+        return self.modules.describe.describe(state, goal)
+
+    def describe_skills(self) -> dict[str, tuple[str, dict[str, str]]]:
+        return self.modules.describe.describe_skills()
 
 
 class CellBackend(Backend):
