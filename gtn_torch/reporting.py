@@ -294,7 +294,7 @@ def plot_fig8(groups: dict[tuple[str, str], list[dict]], path: Path) -> None:
         labels = max((r["blocks"] for (t, _), rs in groups.items() if t == task for r in rs), key=len)
         for ax in (ax_in, ax_conf):
             ax.set_xticks(range(len(labels)))
-            ax.set_xticklabels([b["executions"] for b in labels])
+            ax.set_xticklabels([b["executions"] for b in labels], rotation=45 if len(labels) > 6 else 0, fontsize=8)
             ax.set_xlabel("executions")
             ax.legend(fontsize=7)
         ax_conf.axhline(0.8, color="grey", lw=0.8, ls=":")
