@@ -51,6 +51,7 @@ import torch
 
 from gtn_torch.errors import GtnInputError, ModelFormatError
 from gtn_torch.selectors.base import Selector, check_shape, register_selector
+from gtn_torch.selectors.logistic import backtracking_step
 
 
 def _blocks_of(blocks: Any) -> list[tuple[str, int]] | None:
@@ -392,13 +393,5 @@ def newton_map_logistic(
             break
         step = torch.cholesky_solve(grad.unsqueeze(-1), torch.linalg.cholesky(logistic_hessian(Z, W, prec)))
         step = step.squeeze(-1)
-        t = torch.ones(R, 1, dtype=Z.dtype)
-        for _ in range(30):
-            W_new = W - t * step
-            f_new = _objective(Z, T, W_new, prec)
-            bad = f_new > f + 1e-14 * f.abs().clamp_min(1.0)
-            if not bool(bad.any()):
-                break
-            t = torch.where(bad[:, None], 0.5 * t, t)
-        W, f = W_new, f_new
+        W, f = backtracking_step(lambda V: _objective(Z, T, V, prec), W, step, f)
     return W

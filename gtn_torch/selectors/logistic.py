@@ -14,6 +14,7 @@ that class gets 1.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -201,13 +202,22 @@ def newton_ovr_logistic(
         s = p * (1.0 - p)
         H = (Z.T[None] * s[:, None, :]) @ Z + reg  # (K, D, D); bmm is ~2x faster than einsum here
         step = torch.linalg.solve(H, grad.unsqueeze(-1)).squeeze(-1)
-        t = torch.ones(K, 1, dtype=Z.dtype)
-        for _ in range(30):  # backtracking only where the full step does not decrease the objective
-            W_new = W - t * step
-            f_new = _objective(Z, S, W_new, l2)
-            bad = f_new > f + 1e-14 * f.abs().clamp_min(1.0)
-            if not bool(bad.any()):
-                break
-            t = torch.where(bad[:, None], 0.5 * t, t)
-        W, f = W_new, f_new
+        W, f = backtracking_step(lambda V: _objective(Z, S, V, l2), W, step, f)
     return W, it
+
+
+def backtracking_step(
+    objective: Callable[[torch.Tensor], torch.Tensor], W: torch.Tensor, step: torch.Tensor, f: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``W - t * step`` with ``t`` halved (up to 30 times) only in the rows where the full Newton step
+    does not decrease their objective. ``W, step``: (R, D); ``f``: (R,) the objective at ``W``; returns
+    the new rows and their objective values."""
+    t = torch.ones(W.shape[0], 1, dtype=W.dtype)
+    for _ in range(30):
+        W_new = W - t * step
+        f_new = objective(W_new)
+        bad = f_new > f + 1e-14 * f.abs().clamp_min(1.0)
+        if not bool(bad.any()):
+            break
+        t = torch.where(bad[:, None], 0.5 * t, t)
+    return W_new, f_new
