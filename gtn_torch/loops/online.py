@@ -32,6 +32,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from gtn_torch.backends.base import Backend, TaskInstance
 from gtn_torch.coordination.coordinator import Coordinator, EpisodeResult, StepRecord
+from gtn_torch.coordination.journal import read_journal
 from gtn_torch.errors import GtnInputError
 from gtn_torch.loops.dashboard import final_metrics, hparams_from_config, log_episode, summary_table, write_layout
 
@@ -297,10 +298,7 @@ class OnlineLearningLoop:
         if self.journal_path is None or not self.journal_path.exists():
             return None
         counts: dict[int, list[int]] = {}
-        for line in self.journal_path.read_text(encoding="utf-8").split("\n")[:-1]:
-            if not line.strip():
-                continue
-            rec = json.loads(line)
+        for rec in read_journal(self.journal_path):
             if not (rec.get("human") and rec.get("learn")):
                 continue
             kind = rec.get("kind")
