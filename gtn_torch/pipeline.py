@@ -101,7 +101,7 @@ class SkillExecutor:
         reference = self.reference(skill, branch, state, goal)
         retrieval_s = time.perf_counter() - t0
         outcome = self.backend.execute(reference)
-        effect = bool(self.app.skill_effect_reached(skill, branch, state, outcome.final_state))
+        effect = bool(self.app.skill_effect_reached(skill, branch, state, outcome.final_state, goal))
         outcome.info["effect_reached"] = effect
         self.records.append(
             {

@@ -74,7 +74,7 @@ class _ToyApp(Application):
     def expert_decision(self, state, goal):
         return None if self.is_solved(state, goal) else ("paint", "default")
 
-    def skill_effect_reached(self, skill, branch, before, after):
+    def skill_effect_reached(self, skill, branch, before, after, goal=None):
         return True
 
     def expert_reference(self, skill, branch, state, goal, rng=None):

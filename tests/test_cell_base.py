@@ -91,7 +91,7 @@ class Toy(CellApplication):
     def next_skill(self, state, goal):
         return ("place", "default")
 
-    def effect_reached(self, skill, branch, before, after):
+    def effect_reached(self, skill, branch, before, after, goal=None):
         return self.is_solved(after, after)
 
     def script(self, skill, branch, state, goal, v):

@@ -9,7 +9,7 @@ scene. The coordination layer codes against this interface only:
 * ``is_solved(state, goal)``: the success test with the tolerances in ``tolerances``;
 * ``is_failed(state, goal)``: the object left every place a skill can act from (no recovery);
 * ``expert_decision(state, goal)``: the ground-truth operator, the correct next ``(skill, branch)``;
-* ``skill_effect_reached(skill, branch, before, after)``: did one execution do what the skill is for;
+* ``skill_effect_reached(skill, branch, before, after, goal=None)``: did one execution do what the skill is for;
 * ``expert_reference(skill, branch, state, goal, rng)``: the scripted demonstrator's execution;
 * ``make_backend()``: a fresh backend for this cell;
 * ``describe(state, goal)`` / ``describe_skills()``: what the operator console says about a state and
@@ -112,8 +112,11 @@ class Application(abc.ABC):
         """
 
     @abc.abstractmethod
-    def skill_effect_reached(self, skill: str, branch: str, before: State, after: State) -> bool:
-        """Whether executing ``(skill, branch)`` from ``before`` produced the skill's effect in ``after``."""
+    def skill_effect_reached(
+        self, skill: str, branch: str, before: State, after: State, goal: State | None = None
+    ) -> bool:
+        """Whether executing ``(skill, branch)`` from ``before`` produced the skill's effect in ``after``
+        (for the task ``goal``, which a skill aimed at the goal, such as a placement, is tested against)."""
 
     @abc.abstractmethod
     def expert_reference(

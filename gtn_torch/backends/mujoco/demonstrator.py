@@ -270,7 +270,7 @@ def _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_varia
                 outcome = be.execute(ref)
                 states = None
             after = outcome.final_state
-            ok = (not outcome.aborted) and app.skill_effect_reached(*decision, state, after)
+            ok = (not outcome.aborted) and app.skill_effect_reached(*decision, state, after, inst.goal)
             key = f"{decision[0]}/{decision[1]}"
             stats.executions += 1
             stats.effect_total[key] = stats.effect_total.get(key, 0) + 1

@@ -47,7 +47,8 @@ class CellApplication(Application):
     * ``workpiece``: the free object's name (``"cap"``, ``"box"``), named in errors;
     * ``skill_specs()``, ``fixture_poses()``, ``scene_spec()``, ``perceive(...)``;
     * ``next_skill(state, goal)``: the decision table, for a state that is neither solved nor failed;
-    * ``effect_reached(skill, branch, before, after)``: the effect test of a checked ``(skill, branch)``;
+    * ``effect_reached(skill, branch, before, after, goal)``: the effect test of a checked ``(skill, branch)``
+      (``goal`` the task's goal, or None where it is not known);
     * ``script(skill, branch, state, goal, variation)``: the demonstrator's waypoints;
     * and the ``Application`` members ``default_params``, ``tolerances``, ``sample_instance``,
       ``is_solved``, ``is_failed``, ``describe``, ``describe_skills``.
@@ -85,7 +86,7 @@ class CellApplication(Application):
         """The decision table: the correct ``(skill, branch)`` for a state neither solved nor failed."""
 
     @abc.abstractmethod
-    def effect_reached(self, skill: str, branch: str, before: State, after: State) -> bool:
+    def effect_reached(self, skill: str, branch: str, before: State, after: State, goal: State | None) -> bool:
         """The effect test of ``(skill, branch)`` (already checked to exist)."""
 
     @abc.abstractmethod
@@ -105,9 +106,11 @@ class CellApplication(Application):
             raise TaskFailedError(f"{self.name}: no skill recovers the {self.workpiece} at {where}")
         return self.next_skill(state, goal)
 
-    def skill_effect_reached(self, skill: str, branch: str, before: State, after: State) -> bool:
+    def skill_effect_reached(
+        self, skill: str, branch: str, before: State, after: State, goal: State | None = None
+    ) -> bool:
         self.check_skill(skill, branch)
-        return self.effect_reached(skill, branch, before, after)
+        return self.effect_reached(skill, branch, before, after, goal)
 
     def expert_reference(
         self, skill: str, branch: str, state: State, goal: State, rng: np.random.Generator | None = None
@@ -182,8 +185,8 @@ class ModularCell(CellApplication):
     def next_skill(self, state: State, goal: State) -> tuple[str, str]:
         return self.modules.rules.next_skill(state, goal)
 
-    def effect_reached(self, skill: str, branch: str, before: State, after: State) -> bool:
-        return self.modules.success.effect_reached(skill, branch, before, after, self.tolerances)
+    def effect_reached(self, skill: str, branch: str, before: State, after: State, goal: State | None) -> bool:
+        return self.modules.success.effect_reached(skill, branch, before, after, self.tolerances, goal)
 
     def script(self, skill: str, branch: str, state: State, goal: State, v: Variation) -> list[Waypoint]:
         return self.modules.skills.script(skill, branch, state, goal, v)
@@ -202,6 +205,10 @@ class CellBackend(Backend):
     pallet, ... appear in ``State.objects`` so skills can use them as frames) and (b) the facts of
     ``perceive(state, memory, instance)``. ``memory`` is a dict the perception may latch facts in
     (e.g. "scanned"); it is cleared by ``reset`` and part of ``save_state``.
+
+    A problem places the fixtures: ``reset`` moves every fixture body named in ``instance.initial.objects``
+    to that pose (the model's ``body_pos`` / ``body_quat``; a fixture it does not name keeps its MJCF
+    pose), and ``restore_state`` puts them back where the snapshot had them.
 
     Args:
         inner: a ``MujocoBackend``.
@@ -231,16 +238,41 @@ class CellBackend(Backend):
         return self.inner.data
 
     def _fixture_poses(self) -> dict[str, torch.Tensor]:
-        import mujoco
-
+        d = self.inner.data
         out = {}
-        m, d = self.inner.model, self.inner.data
         for name in self.fixtures:
-            bid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
-            if bid < 0:
-                raise GtnInputError(f"CellBackend: the model has no fixture body {name!r}")
+            bid = self._fixture_body(name)
             out[name] = torch.tensor(np.concatenate([d.xpos[bid], d.xquat[bid]]), dtype=torch.float64)
         return out
+
+    def _fixture_body(self, name: str) -> int:
+        import mujoco
+
+        bid = mujoco.mj_name2id(self.inner.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if bid < 0:
+            raise GtnInputError(f"CellBackend: the model has no fixture body {name!r}")
+        return bid
+
+    def _place_fixtures(self, objects: Mapping[str, Any]) -> None:
+        """Move the fixture bodies named in ``objects`` to their (7,) world poses (fixtures hang off
+        the world body, so a body pose is a world pose)."""
+        m = self.inner.model
+        for name in self.fixtures:
+            if name not in objects:
+                continue
+            p = np.asarray(to_np(objects[name]) if torch.is_tensor(objects[name]) else objects[name], dtype=np.float64)
+            if p.shape != (7,) or not np.all(np.isfinite(p)) or abs(np.linalg.norm(p[3:]) - 1.0) > 1e-6:
+                raise GtnInputError(
+                    f"CellBackend.reset: fixture {name!r} needs a finite (7,) pose with a unit quaternion, "
+                    f"got {np.round(p, 4).tolist()}"
+                )
+            bid = self._fixture_body(name)
+            m.body_pos[bid] = p[:3]
+            m.body_quat[bid] = p[3:]
+
+    def _fixture_snapshot(self) -> dict[str, np.ndarray]:
+        m = self.inner.model
+        return {n: np.concatenate([m.body_pos[b], m.body_quat[b]]) for n in self.fixtures for b in [self._fixture_body(n)]}
 
     def _augment(self, state: State) -> State:
         objects = dict(state.objects)
@@ -261,6 +293,7 @@ class CellBackend(Backend):
     def reset(self, instance: TaskInstance) -> State:
         self.memory = {}
         self.instance = instance
+        self._place_fixtures(instance.initial.objects)
         # the generic backend lays out free bodies only; fixtures are part of the model
         free = {k: v for k, v in instance.initial.objects.items() if k not in self.fixtures}
         inner_instance = TaskInstance(
@@ -277,10 +310,11 @@ class CellBackend(Backend):
         return self._augment(self.inner.reset(inner_instance))
 
     def save_state(self) -> Any:
-        return (self.inner.save_state(), dict(self.memory), self.instance)
+        return (self.inner.save_state(), dict(self.memory), self.instance, self._fixture_snapshot())
 
     def restore_state(self, snapshot: Any) -> None:
-        inner, memory, instance = snapshot
+        inner, memory, instance, fixtures = snapshot
+        self._place_fixtures(fixtures)
         self.inner.restore_state(inner)
         self.memory = dict(memory)
         self.instance = instance

@@ -68,7 +68,9 @@ def is_failed(state: State, goal: State, tol: dict[str, float]) -> bool:
     return not (on_platform(cap[:3]) and cap_orientation(cap) in ("standing", "lying"))
 
 
-def effect_reached(skill: str, branch: str, before: State, after: State, tol: dict[str, float]) -> bool:
+def effect_reached(
+    skill: str, branch: str, before: State, after: State, tol: dict[str, float], goal: State | None = None
+) -> bool:
     """Whether one execution of ``(skill, branch)`` did what the skill is for."""
     cap0 = to_np(before.object_pose("cap"))
     cap = to_np(after.object_pose("cap"))

@@ -62,7 +62,9 @@ def is_failed(state: State, goal: State, tol: dict[str, float]) -> bool:
     return True
 
 
-def effect_reached(skill: str, branch: str, before: State, after: State, tol: dict[str, float]) -> bool:
+def effect_reached(
+    skill: str, branch: str, before: State, after: State, tol: dict[str, float], goal: State | None = None
+) -> bool:
     """Whether one execution of ``(skill, branch)`` did what the skill is for."""
     box0 = to_np(before.object_pose("box"))
     box = to_np(after.object_pose("box"))
