@@ -65,6 +65,12 @@ class Application(abc.ABC):
     def default_params(cls) -> dict[str, Any]:
         """Default instance-distribution parameters (plain numbers/strings only)."""
 
+    @classmethod
+    def ood_params(cls) -> dict[str, Any]:
+        """Parameter overrides of the out-of-distribution test split (``loop.test_split=ood``): wider
+        ranges and cases the demonstrations never showed; none by default."""
+        return {}
+
     def _validate_params(self) -> None:
         """Check ``self.params``; probabilities must lie in [0, 1]."""
         for key, value in self.params.items():

@@ -151,6 +151,11 @@ class ModularCell(CellApplication):
         return cls.modules.instances.default_params()
 
     @classmethod
+    def ood_params(cls) -> dict[str, Any]:
+        ood = getattr(cls.modules.instances, "ood_params", None)
+        return dict(ood()) if ood is not None else {}
+
+    @classmethod
     def skill_specs(cls) -> dict[str, SkillSpec]:
         return cls.modules.skills.skill_specs()
 
