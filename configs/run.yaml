@@ -40,6 +40,8 @@ loop:
   train_seed: 0
   test_seed: 100000
   test_mode: autonomous   # autonomous (no operator: the headline) | assisted (operator answers, reported apart)
+  n_ood: 0                # out-of-distribution problems after the test (the cell's ood_params), reported as ood_*
+  ood_seed: 200000
   block: 5
   figure_every: 5
   progress: true

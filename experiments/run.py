@@ -94,6 +94,9 @@ def run(cfg: DictConfig, overrides: list[str] | None = None) -> dict:
     loop_cfg = OmegaConf.to_container(cfg.loop, resolve=True)
     loop_cfg["train_seed"] += seed_offset
     loop_cfg["test_seed"] += seed_offset
+    loop_cfg["ood_seed"] += seed_offset
+    # the out-of-distribution split: the task's params with the cell's overrides on top
+    ood_app = make_application(cfg.task.name, {**app.params, **app.ood_params()})
     loggers = [instantiate(logger) for logger in cfg.logger.loggers.values()]
     fabric = Fabric(**OmegaConf.to_container(cfg.fabric, resolve=True), loggers=loggers)
     loop = OnlineLearningLoop(
@@ -109,6 +112,7 @@ def run(cfg: DictConfig, overrides: list[str] | None = None) -> dict:
         seed=int(cfg.seed),
         record_path=out_dir / "episodes.jsonl",
         journal_path=out_dir / "journal" / "journal.jsonl",
+        sample_ood_instance=ood_app.sample_instance,
     )
     result = loop.run()
     summary = dict(result.summary)
@@ -163,6 +167,7 @@ def run_hparams(cfg: DictConfig) -> dict:
         "max_steps": int(cfg.coordinator.max_steps),
         "n_train": int(cfg.loop.n_train),
         "n_test": int(cfg.loop.n_test),
+        "n_ood": int(cfg.loop.get("n_ood", 0)),
         "test_mode": cfg.loop.test_mode,
         "demos_per_branch": int(cfg.skills.demos_per_branch),
     }
@@ -206,6 +211,12 @@ def print_summary(summary: dict) -> None:
             f"{summary['test_would_ask']} times: not autonomous)"
         )
     console.print(test)
+    if summary.get("ood_n_test"):
+        console.print(
+            f"out of distribution: autonomous success {summary['ood_autonomous_success']:.0%} over "
+            f"{summary['ood_n_test']} problems (would have asked {summary['ood_would_ask']} times, confident but "
+            f"wrong {summary['ood_confident_wrong']}, skill success {summary['ood_skill_success']:.0%})"
+        )
     console.print(
         f"learning: human inputs {summary['human_inputs']} over {summary['n_train']} executions (executions "
         f"{summary['last_block']}: {summary['human_inputs_last5']}), confident but wrong "
@@ -227,7 +238,7 @@ def main(cfg: DictConfig) -> float:
         print(f"resume with: python experiments/run.py hydra.run.dir={cfg.out_dir}")
         return math.nan
     print_summary(summary)
-    bulky = ("blocks", "query_reasons", "test_decisions")
+    bulky = ("blocks", "query_reasons", "test_decisions", "ood_decisions")
     print(json.dumps(json_safe({k: v for k, v in summary.items() if k not in bulky})))
     headline = summary["test_autonomous_success"] if summary["test_mode"] == "autonomous" else math.nan
     return float(headline)

@@ -155,7 +155,7 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     application's ranges), ``skills.*`` (executor, ``demos_per_branch >= 1``, ``demo_seed``, fit
     options), ``coordinator.*`` (rho bounds in [0, 1), ``max_steps >= 1``, ``min_samples >= 0``,
     ``novelty_threshold`` null or > 0, ``checkpoint_every >= 1``), ``loop.*`` (``n_train >= 0``,
-    ``n_test >= 1``, ``block >= 1``, ``test_mode``, seeds, ``figure_every >= 0``), ``method.name``,
+    ``n_test >= 1``, ``n_ood >= 0``, ``block >= 1``, ``test_mode``, seeds, ``figure_every >= 0``), ``method.name``,
     ``coordinator.confirm_below`` (null or in (0, 1)), the edge selector type, and the operator
     (``replay`` needs an existing ``operator.path``; ``epsilon`` in [0, 1]).
     """
@@ -209,6 +209,8 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     _int(cfg, "loop.n_test", minimum=1)
     _int(cfg, "loop.train_seed", minimum=0)
     _int(cfg, "loop.test_seed", minimum=0)
+    _int(cfg, "loop.n_ood", minimum=0, default=0)
+    _int(cfg, "loop.ood_seed", minimum=0, default=200_000)
     _int(cfg, "loop.figure_every", minimum=0, default=0)
     _int(cfg, "loop.block", minimum=1, default=5)
     mode = _get(cfg, "loop.test_mode", "autonomous")

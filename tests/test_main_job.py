@@ -65,10 +65,20 @@ def test_end_to_end_bin_sorting_queries_fall_and_dashboard_is_written(tmp_path, 
             "skills.demos_per_branch=1",
             "loop.n_train=10",
             "loop.n_test=3",
+            "loop.n_ood=2",
             "loop.figure_every=5",
         ],
     )
     summary = main_job.run(cfg)
+    # the out-of-distribution phase ran on its own problems, from the cell's widened distribution
+    records = [json.loads(line) for line in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert [r["phase"] for r in records].count("ood") == summary["ood_n_test"] == 2
+    assert 0.0 <= summary["ood_autonomous_success"] <= 1.0 and summary["ood_skill_executions"] > 0
+    from gtn_torch.backends.mujoco.apps import make_application
+
+    app = make_application("bin_sorting")
+    ood = make_application("bin_sorting", {**app.params, **app.ood_params()})
+    assert app.ood_params() and ood.params != app.params
     first, second = summary["blocks"][0], summary["blocks"][1]
     assert first["inputs_network"] + first["inputs_branch"] > second["inputs_network"] + second["inputs_branch"]
     assert summary["train_task_success"] >= 0.9

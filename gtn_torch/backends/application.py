@@ -148,8 +148,9 @@ class Application(abc.ABC):
     def describe(self, state: State, goal: State) -> list[str]:
         """What drives the next decision, in words, one line each: the facts and each movable
         object's position relative to its nearest fixture (cm, world axes) and to its goal.
-        Subclasses say more (named regions, orientations)."""
-        fixtures = self.fixtures()
+        Subclasses say more (named regions, orientations). Fixtures are where ``state`` has them (they
+        may move between problems), else at their nominal poses."""
+        fixtures = {n: state.objects.get(n, p) for n, p in self.fixtures().items()}
         lines = []
         if state.facts:
             lines.append("facts: " + ", ".join(f"{k} = {v}" for k, v in state.facts.items()))

@@ -24,6 +24,8 @@ Learning phase (``phase="train"``):
 Test phase (``phase="test"``, nothing learned, the robot acts alone): ``test_confidence/...`` and
 ``test_would_ask/...`` (cumulative, the decisions that would have asked, by reason) with the same
 layout, plus ``test/success``, ``test/steps``, ``test/would_ask`` and ``test/lowest_confidence``.
+The out-of-distribution phase (``phase="ood"``) writes the same under ``ood_confidence/``,
+``ood_would_ask/`` and ``ood/``.
 
 Final metrics belong in the hparams record (:func:`hparams_from_config`, :func:`final_metrics`), not
 in one single-point chart each.
@@ -41,10 +43,14 @@ from torch.utils.tensorboard import SummaryWriter
 
 from gtn_torch.coordination.coordinator import EpisodeResult, StepRecord
 
-PHASES = ("train", "test")
+PHASES = ("train", "test", "ood")
 QUERY_REASONS = ("no_edges", "low_confidence", "few_samples", "novel")
 # phase -> (confidence prefix, query-count prefix)
-_PREFIX = {"train": ("confidence", "queries"), "test": ("test_confidence", "test_would_ask")}
+_PREFIX = {
+    "train": ("confidence", "queries"),
+    "test": ("test_confidence", "test_would_ask"),
+    "ood": ("ood_confidence", "ood_would_ask"),
+}
 # cumulative query counts per writer and phase: {(phase, tag): count}
 _COUNTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -124,7 +130,7 @@ def query_reasons(result: EpisodeResult, phase: str) -> dict[str, int]:
     """Queries of one execution by node and reason, as tag suffixes: ``{"<node>/<reason>": n,
     "branch/<skill>/<reason>": n}``. In the test phase: the decisions that *would* have asked."""
     counts: dict[str, int] = {}
-    test = phase == "test"
+    test = phase != "train"
     for s in result.steps:
         # a frozen phase that still hands the question to an operator marks it queried: count both
         if (s.edge_queried or (test and s.edge_would_ask)) and s.edge_reason in QUERY_REASONS:
@@ -144,7 +150,7 @@ def _lowest_decided(result: EpisodeResult) -> float:
 def episode_metrics(
     result: EpisodeResult, phase: str, bounds: tuple[float, float] | None = None
 ) -> dict[str, float]:
-    """The scalars of one execution of ``phase`` ("train" or "test"), without the cumulative counts."""
+    """The scalars of one execution of ``phase`` ("train", "test" or "ood"), without the cumulative counts."""
     if phase not in PHASES:
         raise ValueError(f"phase: expected one of {PHASES}, got {phase!r}")
     conf, _ = _PREFIX[phase]
@@ -174,7 +180,7 @@ def episode_metrics(
         if refits:
             metrics["time/refit_ms_max"] = 1e3 * max(refits)
     else:
-        metrics["test/would_ask"] = float(result.would_ask_network + result.would_ask_branch)
+        metrics[f"{phase}/would_ask"] = float(result.would_ask_network + result.would_ask_branch)
     return metrics
 
 
@@ -223,12 +229,14 @@ HPARAM_KEYS = (
     "max_steps",
     "n_train",
     "n_test",
+    "n_ood",
     "test_mode",
     "demos_per_branch",
 )
 FINAL_KEYS = (
     "test_autonomous_success",
     "test_assisted_success",
+    "ood_autonomous_success",
     "test_skill_success",
     "test_would_ask_per_problem",
     "test_confident_wrong",

@@ -7,6 +7,8 @@ phase: ``n_test`` held-out problems (a separate seed stream) with learning froze
 **no operator** (``test_mode="autonomous"``): the robot acts on its own most probable choice at every
 decision, and the decisions where it would have asked are counted. ``test_mode="assisted"`` lets the
 operator answer those; its success is reported as ``test_assisted_success``, never as task success.
+An out-of-distribution phase (``n_ood`` problems from ``sample_ood_instance``: wider fixture ranges,
+cases never demonstrated) follows the test phase under the same rules and is reported apart (``ood_*``).
 
 Every finished execution is appended to ``episodes.jsonl`` (when ``record_path`` is given) and the
 human inputs are counted from the journal, so a run resumed after a crash reports the whole run.
@@ -50,6 +52,7 @@ class LoopConfig:
         n_test: held-out problems in the frozen test phase.
         train_seed, test_seed: first instance seed of each phase (separate streams).
         test_mode: ``autonomous`` (no operator in the test phase) or ``assisted``.
+        n_ood, ood_seed: problems and first seed of the out-of-distribution phase (0: none).
         block: executions per block of the per-block table (the paper's Fig. 8: 5).
         figure_every: draw the network every this many executions (0: only at the end).
         progress: show a progress bar.
@@ -60,6 +63,8 @@ class LoopConfig:
     train_seed: int = 0
     test_seed: int = 100_000
     test_mode: str = "autonomous"
+    n_ood: int = 0
+    ood_seed: int = 200_000
     block: int = 5
     figure_every: int = 5
     progress: bool = True
@@ -67,10 +72,10 @@ class LoopConfig:
     def __post_init__(self) -> None:
         if self.test_mode not in TEST_MODES:
             raise GtnInputError(f"loop.test_mode: expected one of {TEST_MODES}, got {self.test_mode!r}")
-        if self.n_train < 0 or self.n_test < 1 or self.block < 1:
+        if self.n_train < 0 or self.n_test < 1 or self.block < 1 or self.n_ood < 0:
             raise GtnInputError(
-                f"loop: expected n_train >= 0, n_test >= 1, block >= 1; got {self.n_train}, {self.n_test}, "
-                f"{self.block}"
+                f"loop: expected n_train >= 0, n_test >= 1, n_ood >= 0, block >= 1; got {self.n_train}, "
+                f"{self.n_test}, {self.n_ood}, {self.block}"
             )
 
 
@@ -80,6 +85,7 @@ class LoopResult:
     test: list[EpisodeResult]
     summary: dict[str, Any]
     logdir: str
+    ood: list[EpisodeResult] = dataclasses.field(default_factory=list)
 
 
 def episode_from_dict(data: dict[str, Any]) -> EpisodeResult:
@@ -115,6 +121,8 @@ class OnlineLearningLoop:
             back on resume.
         journal_path: the coordinator's ``journal.jsonl``: human inputs are counted from it, so answers
             given before a crash count too.
+        sample_ood_instance: ``seed -> TaskInstance`` of the out-of-distribution phase (needed when
+            ``config.n_ood > 0``).
     """
 
     def __init__(
@@ -132,12 +140,16 @@ class OnlineLearningLoop:
         seed: int | None = None,
         record_path: str | Path | None = None,
         journal_path: str | Path | None = None,
+        sample_ood_instance: Callable[[int], TaskInstance] | None = None,
     ) -> None:
         self.skill_executor = skill_executor
+        self.sample_ood_instance = sample_ood_instance
         self.coordinator = coordinator
         self.sample_instance = sample_instance
         self.backend = backend
         self.config = config or LoopConfig()
+        if self.config.n_ood > 0 and sample_ood_instance is None:
+            raise GtnInputError("OnlineLearningLoop: loop.n_ood > 0 needs a sample_ood_instance")
         self.hparams = dict(hparams or {})
         self.extra_figures = extra_figures
         if fabric is None:
@@ -190,16 +202,15 @@ class OnlineLearningLoop:
             self.skill_executor.begin_phase(name)
         operator = getattr(self.coordinator, "operator", None)
         if operator is not None:
-            operator.notify("phase", phase="learning" if name == "train" else "test", n_episodes=n)
+            phase = {"train": "learning", "test": "test", "ood": "out-of-distribution test"}[name]
+            operator.notify("phase", phase=phase, n_episodes=n)
 
     # ---------------------------------------------------------------------------------- records
-    def _load_records(self) -> tuple[list[EpisodeResult], list[EpisodeResult], list[float]]:
-        """Executions finished before a resume: (train, test, per-test-task solution seconds)."""
-        train: list[EpisodeResult] = []
-        test: list[EpisodeResult] = []
-        solution: list[float] = []
+    def _load_records(self) -> dict[str, tuple[list[EpisodeResult], list[float]]]:
+        """Executions finished before a resume: phase -> (results, per-task solution seconds)."""
+        phases: dict[str, tuple[list[EpisodeResult], list[float]]] = {p: ([], []) for p in ("train", "test", "ood")}
         if self.record_path is None or not self.record_path.exists():
-            return train, test, solution
+            return phases
         for number, line in enumerate(self.record_path.read_text(encoding="utf-8").split("\n")[:-1], 1):
             if not line.strip():
                 continue
@@ -208,12 +219,12 @@ class OnlineLearningLoop:
                 result = episode_from_dict(rec["result"])
             except (json.JSONDecodeError, KeyError, TypeError) as err:
                 raise GtnInputError(f"{self.record_path}: line {number} is not an episode record ({err})") from None
-            if rec["phase"] == "train":
-                train.append(result)
-            else:
-                test.append(result)
-                solution.append(float(rec["solution_s"]))
-        return train, test, solution
+            if rec.get("phase") not in phases:
+                raise GtnInputError(f"{self.record_path}: line {number} has an unknown phase {rec.get('phase')!r}")
+            results, solution = phases[rec["phase"]]
+            results.append(result)
+            solution.append(float(rec["solution_s"]))
+        return phases
 
     def _append_record(self, phase: str, result: EpisodeResult, solution_s: float) -> None:
         if self.record_path is None:
@@ -240,7 +251,10 @@ class OnlineLearningLoop:
     def run(self) -> LoopResult:
         cfg = self.config
         write_layout(self.writer, *(self.bounds or (None, None)))
-        train, test, solution_s = self._load_records()
+        records = self._load_records()
+        train, _ = records["train"]
+        test, solution_s = records["test"]
+        ood, ood_solution_s = records["ood"]
         t0 = time.perf_counter()
         columns = (
             TextColumn("{task.description}"),
@@ -277,10 +291,22 @@ class OnlineLearningLoop:
                 self._append_record("test", result, seconds)
                 log_episode(self.writer, result, "test", index, bounds=self.bounds)
                 progress.update(bar, advance=1, info=f"ok={result.success}")
+            if cfg.n_ood:
+                self._phase("ood", cfg.n_ood)
+                bar = progress.add_task(f"out-of-distribution ({cfg.test_mode})", total=cfg.n_ood, completed=len(ood), info="")
+                for index in range(len(ood), cfg.n_ood):
+                    result, seconds = self._run_one(self.sample_ood_instance(cfg.ood_seed + index), index)
+                    ood.append(result)
+                    ood_solution_s.append(seconds)
+                    self._append_record("ood", result, seconds)
+                    log_episode(self.writer, result, "ood", index, bounds=self.bounds)
+                    progress.update(bar, advance=1, info=f"ok={result.success}")
             self._set_mode(test=False)
         summary = self.summarise(train, test, solution_s, time.perf_counter() - t0)
+        if ood:
+            summary |= {"ood_" + k.removeprefix("test_"): v for k, v in self.held_out_metrics(ood, ood_solution_s).items()}
         if self.skill_executor is not None:
-            for phase in ("train", "test"):
+            for phase in ("train", "test") + (("ood",) if ood else ()):
                 summary |= {f"{phase}_{k}": v for k, v in self.skill_executor.summary(phase).items()}
         headline = "test_autonomous_success" if cfg.test_mode == "autonomous" else "test_assisted_success"
         self.fabric.log_dict({f"test/{headline[5:]}": summary[headline]}, step=cfg.n_train)
@@ -290,7 +316,7 @@ class OnlineLearningLoop:
         for logger in self.loggers:
             logger.log_hyperparams(hparams_from_config(self.hparams), metrics=final_metrics(summary))
             logger.finalize("success")
-        return LoopResult(train=train, test=test, summary=summary, logdir=self.logdir)
+        return LoopResult(train=train, test=test, summary=summary, logdir=self.logdir, ood=ood)
 
     # --------------------------------------------------------------------------------- summary
     def _journal_inputs(self) -> dict[int, tuple[int, int]] | None:
@@ -321,7 +347,6 @@ class OnlineLearningLoop:
         blocks = summary_table(train, block=cfg.block, inputs=per_episode)
         decisions = [t for r in list(train) + list(test) for t in r.decision_times_s]
         refits = [t for r in train for t in r.refit_times_s if t > 0]  # steps that refit
-        test_steps = [s for r in test for s in r.steps]
         reasons: dict[str, int] = {}
         for step in (s for r in train for s in r.steps):
             for kind, reason, asked in (
@@ -330,15 +355,9 @@ class OnlineLearningLoop:
             ):
                 if asked:
                     reasons[f"{kind}:{reason}"] = reasons.get(f"{kind}:{reason}", 0) + 1
-        n_test = len(test)
-        would_ask = sum(r.would_ask_network + r.would_ask_branch for r in test)
-        asked_in_test = sum(r.network_queries + r.branch_queries for r in test)
-        success = sum(r.success for r in test) / n_test if n_test else math.nan
-        autonomous = cfg.test_mode == "autonomous"
         last = blocks[-1] if blocks else None
         return {
             "n_train": len(train),
-            "n_test": n_test,
             "test_mode": cfg.test_mode,
             "query_reasons": reasons,
             "human_inputs": sum(n + b for n, b in per_episode),
@@ -351,27 +370,39 @@ class OnlineLearningLoop:
             "corrections": sum(r.skill_corrections + r.branch_corrections + r.suggestion_overrides for r in train),
             "train_task_success": sum(r.success for r in train) / len(train) if train else math.nan,
             "train_confident_wrong": sum(r.confident_wrong_skills + r.confident_wrong_branches for r in train),
-            "test_autonomous_success": success if autonomous else math.nan,
-            "test_assisted_success": math.nan if autonomous else success,
-            "test_would_ask": would_ask if autonomous else asked_in_test,
-            "test_would_ask_per_problem": (would_ask if autonomous else asked_in_test) / n_test if n_test else math.nan,
-            "test_confident_wrong": sum(r.confident_wrong_skills + r.confident_wrong_branches for r in test),
-            "test_wrong_decisions": sum(
-                (s.skill_correct is False) + (s.branch_correct is False) for s in test_steps
-            ),
-            "test_no_edges": sum(r.reason == "no_edges" for r in test),
+            **self.held_out_metrics(test, solution_s),
             "decision_ms": 1e3 * statistics.median(decisions) if decisions else math.nan,
             # a search baseline spends its whole search on a task's first decision: the mean shows it
             "decision_ms_mean": 1e3 * statistics.fmean(decisions) if decisions else math.nan,
             "decision_ms_p95": 1e3 * _quantile(decisions, 0.95),
             "refit_ms_median": 1e3 * statistics.median(refits) if refits else math.nan,
             "refit_ms_max": 1e3 * max(refits) if refits else math.nan,
-            "solution_s_per_task": statistics.median(solution_s) if solution_s else math.nan,
-            "solution_s_per_task_p95": _quantile(list(solution_s), 0.95),
             "wall_s": wall_s,
             "blocks": blocks,
+        }
+
+    def held_out_metrics(self, results: Sequence[EpisodeResult], solution_s: Sequence[float]) -> dict[str, Any]:
+        """The figures of held-out problems, named for the test phase (the OOD phase's summary carries
+        them as ``ood_<name without test_>``)."""
+        autonomous = self.config.test_mode == "autonomous"
+        n = len(results)
+        would_ask = sum(r.would_ask_network + r.would_ask_branch for r in results)
+        asked = sum(r.network_queries + r.branch_queries for r in results)
+        success = sum(r.success for r in results) / n if n else math.nan
+        steps = [s for r in results for s in r.steps]
+        return {
+            "n_test": n,
+            "test_autonomous_success": success if autonomous else math.nan,
+            "test_assisted_success": math.nan if autonomous else success,
+            "test_would_ask": would_ask if autonomous else asked,
+            "test_would_ask_per_problem": (would_ask if autonomous else asked) / n if n else math.nan,
+            "test_confident_wrong": sum(r.confident_wrong_skills + r.confident_wrong_branches for r in results),
+            "test_wrong_decisions": sum((s.skill_correct is False) + (s.branch_correct is False) for s in steps),
+            "test_no_edges": sum(r.reason == "no_edges" for r in results),
+            "solution_s_per_task": statistics.median(solution_s) if solution_s else math.nan,
+            "solution_s_per_task_p95": _quantile(list(solution_s), 0.95),
             # held-out decisions for calibration: [confidence of the choice, correct vs the ground truth]
-            "test_decisions": _decisions(test),
+            "test_decisions": _decisions(results),
         }
 
 

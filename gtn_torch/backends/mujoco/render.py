@@ -10,6 +10,7 @@ Command line::
 
     python -m gtn_torch.backends.mujoco.render --scene bare_suction --out scene.png [--camera overview]
     python -m gtn_torch.backends.mujoco.render --list
+    python -m gtn_torch.backends.mujoco.render --scene assembly --problem 10001 --out p.png  # one problem
 
 Scenes come from ``scene.register_scene``; the applications register theirs when
 ``gtn_torch.backends.mujoco.apps`` is importable.
@@ -232,6 +233,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--camera", default=None, help="camera name (default: overview, else free)")
     parser.add_argument("--list", action="store_true", help="list registered scenes and exit")
+    parser.add_argument(
+        "--problem", type=int, default=None,
+        help="lay out this problem seed of the application named by --scene (its fixtures where it puts them)",
+    )
     args = parser.parse_args(argv)
     _import_apps()
     if args.list:
@@ -239,9 +244,19 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from gtn_torch.backends.mujoco.backend import MujocoBackend
 
-    backend = MujocoBackend(scene_mod.get_scene(args.scene), settle_s=0.0)
+    if args.problem is None:
+        backend = MujocoBackend(scene_mod.get_scene(args.scene), settle_s=0.0)
+        what = f"scene {args.scene}"
+    else:
+        from gtn_torch.backends.mujoco.apps import make_application
+
+        app = make_application(args.scene)
+        cell = app.make_backend()
+        cell.reset(app.sample_instance(args.problem))
+        backend = cell.inner
+        what = f"{args.scene} problem {args.problem}"
     snapshot(backend, args.out, args.width, args.height, args.camera)
-    print(f"wrote {args.out} ({args.width}x{args.height}, scene {args.scene})")
+    print(f"wrote {args.out} ({args.width}x{args.height}, {what})")
     return 0
 
 
