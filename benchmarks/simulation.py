@@ -12,6 +12,7 @@ import argparse
 import json
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -132,19 +133,47 @@ def bench_speed(sim_seconds: float = 4.0) -> dict:
     return out
 
 
-def bench_applications(n_tasks: int = 10, demos: bool = True) -> dict:
-    """Per application: the expert (rules + scripted skills) on ``n_tasks`` sampled instances — task
-    success, wall seconds per skill execution — and the time to record all demonstrations."""
-    from gtn_torch.backends.application import TaskFailedError
+def _fixtures_move(app, seeds=range(10000, 10005)) -> bool:
+    """Whether the problems of ``seeds`` put some fixture at different poses (the default distribution)."""
+    names = list(app.fixtures())
+    poses = [np.concatenate([app.sample_instance(s).initial.objects[n].numpy() for n in names]) for s in seeds]
+    return bool(max(np.abs(p - poses[0]).max() for p in poses) > 1e-6)
+
+
+def bench_applications(n_tasks: int = 100, demos: bool = True, ood_tasks: int = 50) -> dict:
+    """Per application: the expert (rules + scripted skills) on ``n_tasks`` problems of the report seeds
+    (and ``ood_tasks`` of the out-of-distribution split) — task success, problems per wall second, wall
+    seconds per skill execution — whether the fixtures move, and the time to record all demonstrations."""
     from gtn_torch.backends.mujoco.apps import make_application
     from gtn_torch.backends.mujoco.demonstrator import generate_demonstrations
 
     out = {}
     for name in ("assembly", "bin_sorting"):
-        app = make_application(name)
-        backend = app.make_backend()
-        exec_s, solved = [], 0
-        for seed in range(5000, 5000 + n_tasks):
+        entry = {"fixture_variation": _fixtures_move(make_application(name))}
+        for split, n in (("", n_tasks), ("ood_", ood_tasks)):
+            app = make_application(name)
+            if split:
+                app = make_application(name, {**app.params, **app.ood_params()})
+            entry |= {split + k: v for k, v in _expert_runs(app, n).items()}
+        if demos:
+            t0 = time.perf_counter()
+            recorded = generate_demonstrations(make_application(name), seed=0, demos_per_branch=2)
+            entry |= {"demo_gen_s": time.perf_counter() - t0, "demos": len(recorded)}
+        out[name] = entry
+    return out
+
+
+def _expert_runs(app, n_tasks: int) -> dict:
+    """The expert on ``n_tasks`` problems from seed 10000 on (the report range)."""
+    from rich.progress import track
+
+    from gtn_torch.backends.application import TaskFailedError
+
+    backend = app.make_backend()
+    exec_s, solved, failures = [], 0, []
+    t_all = time.perf_counter()
+    if n_tasks:
+        for seed in track(range(10000, 10000 + n_tasks), description=f"expert, {app.name}"):
             inst = app.sample_instance(seed)
             state = backend.reset(inst)
             for _ in range(12):
@@ -157,18 +186,19 @@ def bench_applications(n_tasks: int = 10, demos: bool = True) -> dict:
                 t0 = time.perf_counter()
                 state = backend.execute(app.expert_reference(*decision, state, inst.goal)).final_state
                 exec_s.append(time.perf_counter() - t0)
-            solved += app.is_solved(state, inst.goal)
-        entry = {
-            "expert_task_success": solved / n_tasks,
-            "skill_exec_s_median": float(np.median(exec_s)),
-            "skill_executions": len(exec_s),
-        }
-        if demos:
-            t0 = time.perf_counter()
-            recorded = generate_demonstrations(app, seed=0, demos_per_branch=2)
-            entry |= {"demo_gen_s": time.perf_counter() - t0, "demos": len(recorded)}
-        out[name] = entry
-    return out
+            ok = app.is_solved(state, inst.goal)
+            solved += ok
+            if not ok:
+                failures.append({"seed": seed, "case": inst.info.get("case")})
+    wall = time.perf_counter() - t_all
+    return {
+        "expert_task_success": solved / n_tasks if n_tasks else float("nan"),
+        "expert_problems": n_tasks,
+        "expert_failures": failures,
+        "test_problems_per_s": n_tasks / wall if n_tasks else float("nan"),
+        "skill_exec_s_median": float(np.median(exec_s)) if exec_s else float("nan"),
+        "skill_executions": len(exec_s),
+    }
 
 
 BENCHMARKS: dict[str, Callable[[], dict]] = {
@@ -191,6 +221,24 @@ def headline(results: dict) -> dict:
         out["skill_exec_s"] = float(np.median([a["skill_exec_s_median"] for a in apps.values()]))
         out["demo_gen_s"] = {k: a.get("demo_gen_s") for k, a in apps.items()}
         out["expert_task_success"] = {k: a["expert_task_success"] for k, a in apps.items()}
+        out["expert_problems"] = {k: a["expert_problems"] for k, a in apps.items()}
+        out["ood_expert_task_success"] = {k: a["ood_expert_task_success"] for k, a in apps.items()}
+        out["fixture_variation"] = all(a["fixture_variation"] for a in apps.values())
+        out["test_problems_per_s"] = {k: a["test_problems_per_s"] for k, a in apps.items()}
+    results_dir = Path(__file__).resolve().parents[1] / "docs" / "results"
+    # the figures of the longer benchmarks, from their committed result files (re-run them to refresh)
+    for key, file, field in (
+        ("tmp_solve_s_by_plan_length", "tmp_scaling.json", None),
+        ("learned_skill_success", "learned_skills.json", "learned_skill_success"),
+    ):
+        path = results_dir / file
+        if path.exists():
+            data = json.loads(path.read_text())
+            if field is None:
+                data = {c: {k: v["tmp_search_s_median"] for k, v in d.items()} for c, d in data["cells"].items()}
+            else:
+                data = data[field]
+            out[key] = data
     return out
 
 

@@ -293,7 +293,9 @@ class OnlineLearningLoop:
                 progress.update(bar, advance=1, info=f"ok={result.success}")
             if cfg.n_ood:
                 self._phase("ood", cfg.n_ood)
-                bar = progress.add_task(f"out-of-distribution ({cfg.test_mode})", total=cfg.n_ood, completed=len(ood), info="")
+                bar = progress.add_task(
+                    f"out-of-distribution ({cfg.test_mode})", total=cfg.n_ood, completed=len(ood), info=""
+                )
                 for index in range(len(ood), cfg.n_ood):
                     result, seconds = self._run_one(self.sample_ood_instance(cfg.ood_seed + index), index)
                     ood.append(result)
@@ -304,7 +306,8 @@ class OnlineLearningLoop:
             self._set_mode(test=False)
         summary = self.summarise(train, test, solution_s, time.perf_counter() - t0)
         if ood:
-            summary |= {"ood_" + k.removeprefix("test_"): v for k, v in self.held_out_metrics(ood, ood_solution_s).items()}
+            ood_metrics = self.held_out_metrics(ood, ood_solution_s)
+            summary |= {"ood_" + k.removeprefix("test_"): v for k, v in ood_metrics.items()}
         if self.skill_executor is not None:
             for phase in ("train", "test") + (("ood",) if ood else ()):
                 summary |= {f"{phase}_{k}": v for k, v in self.skill_executor.summary(phase).items()}
