@@ -1,6 +1,7 @@
 # @package _global_
 # Table I at protocol scale (docs/evaluation.md): GTN, FUL, TPH and MAN on both cells over 10 report seeds,
-# 20 learning executions and 50 held-out autonomous test problems each (the same problems for every method:
+# 20 learning executions, 50 held-out autonomous test problems and 20 out-of-distribution ones (the cell's
+# ood_params) each (the same problems for every method:
 # instance seeds depend on `seed` only; each seed records its own demonstrations). TMP: experiment=table1_tmp.
 #   python experiments/run.py experiment=table1                       # local, 2 jobs in parallel
 #   python experiments/run.py experiment=table1 hydra/launcher=slurm  # on a cluster
@@ -10,6 +11,7 @@ defaults:
 loop:
   n_train: 20
   n_test: 50
+  n_ood: 20
   progress: false
   figure_every: 0
 hydra:
