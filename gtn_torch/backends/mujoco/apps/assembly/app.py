@@ -18,7 +18,8 @@ class Assembly(ModularCell):
     (a standing cap arrives at the boundary), ``p_inspection_ok`` (verdict "ok": goal = peg),
     ``p_opening_left`` (a lying cap's opening points to +y), ``lying_cone_deg`` (spread of the lying
     cap's opening heading around +-y), ``xy_jitter`` (half-range of the cap's position inside the
-    interior region).
+    interior region), ``fixture_jitter`` (scale of the fixtures' ranges ``scene.FIXTURE_RANGES``).
+    ``ood_params()`` gives the out-of-distribution split's overrides.
     """
 
     modules = CellModules(instances, perception, rules, scene, skills, success, _describe)
@@ -30,3 +31,7 @@ class Assembly(ModularCell):
     grasp_kind = staticmethod(perception.grasp_kind)
     opening_branch = staticmethod(perception.opening_side)
     target_of = staticmethod(perception.target_of)
+
+    def _validate_params(self) -> None:
+        super()._validate_params()
+        instances.validate_params(self.params)

@@ -1,6 +1,8 @@
 """What the assembly cell sees: how the cap lies, where it is, how it is held, and the facts it reports.
 
 Poses are numpy (7,) ``[x, y, z, qw, qx, qy, qz]``; functions of a ``State`` convert at the boundary.
+The fixtures move between problems: every region is tested in its fixture's frame, with the fixture's
+pose passed in (from ``state.objects``, see ``fixture``), never the nominal constants of ``scene``.
 """
 
 from __future__ import annotations
@@ -11,14 +13,8 @@ from typing import Any
 import numpy as np
 
 from gtn_torch.backends.base import TaskInstance
-from gtn_torch.backends.mujoco.apps.assembly.scene import (
-    EDGE_Y,
-    PALLET_POS,
-    PEG_POS,
-    PLATFORM_CENTER,
-    PLATFORM_HALF,
-    PLATFORM_TOP,
-)
+from gtn_torch.backends.mujoco.apps.assembly.scene import EDGE_LOCAL_Y, PLATFORM_HALF
+from gtn_torch.backends.mujoco.apps.fixtures import fixture_yaw, to_local
 from gtn_torch.backends.mujoco.apps.poses import axis_world, rot, to_np, wrap, yaw_of
 from gtn_torch.state import State
 
@@ -52,21 +48,35 @@ def square_yaw(cap_pose: np.ndarray) -> float:
     return wrap(yaw_of(rot(cap_pose[3:]), 0), math.pi / 2)
 
 
-def on_platform(p: np.ndarray) -> bool:
-    """Whether the point ``p`` (3,) is on the platform (above its top, within the cap's height)."""
-    d = np.abs(p[:2] - PLATFORM_CENTER)
-    return bool(np.all(d < PLATFORM_HALF) and PLATFORM_TOP < p[2] < PLATFORM_TOP + 0.045)
+def fixture(state: State, name: str) -> np.ndarray:
+    """(7,) world pose of the fixture ``name`` ("platform", "peg", "pallet") as ``state`` reports it."""
+    return to_np(state.object_pose(name))
 
 
-def at_boundary(cap_pose: np.ndarray, yaw_tol: float = math.radians(12)) -> bool:
-    """Standing cap close enough to the -y edge (and square to it) for the side grasp."""
-    y = cap_pose[1]
+def square_yaw_on(cap_pose: np.ndarray, frame: np.ndarray) -> float:
+    """Yaw of a standing cap relative to the fixture ``frame`` (7,), modulo 90 deg, in [-45, 45) deg:
+    how far the cap is turned from being square to the fixture's sides."""
+    return wrap(yaw_of(rot(cap_pose[3:]), 0) - fixture_yaw(frame), math.pi / 2)
+
+
+def on_platform(p: np.ndarray, platform: np.ndarray) -> bool:
+    """Whether the point ``p`` (3,) is on the platform at ``platform`` (7,): over its top face, above it
+    by less than the cap's height (in the platform's frame)."""
+    q = to_local(platform, np.asarray(p[:3], dtype=np.float64))
+    return bool(np.all(np.abs(q[:2]) < PLATFORM_HALF) and 0.0 < q[2] < 0.045)
+
+
+def at_boundary(cap_pose: np.ndarray, platform: np.ndarray, yaw_tol: float = math.radians(12)) -> bool:
+    """Standing cap close enough to the platform's -y edge (its local -y side) and square to it for
+    the side grasp: centre 10-32 mm inside the edge, within 60 mm of the edge's middle, yaw within
+    ``yaw_tol`` of the edge (mod 90 deg)."""
+    q = to_local(platform, np.asarray(cap_pose[:3], dtype=np.float64))
     return bool(
         cap_orientation(cap_pose) == "standing"
-        and on_platform(cap_pose[:3])
-        and EDGE_Y + 0.010 <= y <= EDGE_Y + 0.032
-        and abs(square_yaw(cap_pose)) < yaw_tol
-        and 0.49 < cap_pose[0] < 0.61
+        and on_platform(cap_pose[:3], platform)
+        and EDGE_LOCAL_Y + 0.010 <= q[1] <= EDGE_LOCAL_Y + 0.032
+        and abs(square_yaw_on(cap_pose, platform)) < yaw_tol
+        and -0.06 < q[0] < 0.06
     )
 
 
@@ -98,9 +108,10 @@ def opening_side(state: State) -> str:
 
 
 def target_of(goal: State) -> str:
-    """ "peg" or "pallet": where the goal puts the cap (the nearer fixture)."""
+    """ "peg" or "pallet": where the goal puts the cap (the nearer of the goal's fixtures)."""
     c = to_np(goal.object_pose("cap"))[:3]
-    return "peg" if np.linalg.norm(c - PEG_POS) < np.linalg.norm(c - PALLET_POS) else "pallet"
+    d_peg = np.linalg.norm(c - fixture(goal, "peg")[:3])
+    return "peg" if d_peg < np.linalg.norm(c - fixture(goal, "pallet")[:3]) else "pallet"
 
 
 def perceive(state: State, memory: dict, instance: TaskInstance | None) -> dict[str, Any]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 from gtn_torch.backends.mujoco.apps.assembly.perception import (
     at_boundary,
     cap_orientation,
+    fixture,
     grasp_kind,
     held,
     opening_side,
@@ -31,6 +32,6 @@ def next_skill(state: State, goal: State) -> tuple[str, str]:
         return ("drop", "from_side") if target == "pallet" else ("attach", "default")
     if cap_orientation(cap) == "lying":
         return ("pick", "lying")
-    if target == "pallet" and at_boundary(cap):
+    if target == "pallet" and at_boundary(cap, fixture(state, "platform")):
         return ("pick", "boundary")
     return ("pick", "standing")

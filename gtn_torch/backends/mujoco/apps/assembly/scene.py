@@ -8,20 +8,26 @@
     pallet    fixed open box, floor top at z = 0.08, inside 140 x 140 mm; caps are stored lying.
 Tool: the parallel gripper (TCP between the pads).
 
-The fixtures sit at the nominal poses below in every problem; ``fixture_poses()`` is the one place
-that says where they are as poses (what ``State.objects`` reports and skills use as frames).
+The constants below give the fixtures' *nominal* poses (``fixture_poses()``, also the MJCF's); a problem
+moves each fixture within ``FIXTURE_RANGES`` (scaled by the ``fixture_jitter`` param, see
+``instances.py``) and every rule, script and test reads the poses from the ``State`` (``state.objects``).
+Regions and targets are expressed in the fixture's frame: the platform's origin is the centre of its
+top face (x, y along its sides; the boundary is its local -y edge), the peg's the centre of the stand's
+top face, the pallet's the centre of its floor's top face. The sizes and half-extents are constants.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from gtn_torch.backends.mujoco.apps.fixtures import FixtureRange
 from gtn_torch.backends.mujoco.apps.mjcf import box_geom, open_box_geoms
 
 PLATFORM_CENTER = np.array([0.55, 0.0])
 PLATFORM_HALF = np.array([0.10, 0.12])
 PLATFORM_TOP = 0.20
-EDGE_Y = PLATFORM_CENTER[1] - PLATFORM_HALF[1]  # the boundary: the edge toward the pallet (-y side)
+EDGE_Y = PLATFORM_CENTER[1] - PLATFORM_HALF[1]  # the boundary of the nominal platform (-y side), world y
+EDGE_LOCAL_Y = -PLATFORM_HALF[1]  # the boundary in the platform's frame
 CAP_HALF = 0.022
 CAP_WALL = 0.004
 PEG_POS = np.array([0.42, 0.28, 0.15])  # stand top centre
@@ -30,7 +36,10 @@ PEG_HEIGHT = 0.025
 PALLET_POS = np.array([0.42, -0.28, 0.08])  # floor top centre
 PALLET_INNER = 0.07
 PALLET_WALL_H = 0.05
-BOUNDARY_Y = EDGE_Y + 0.021  # cap centre at the boundary: 1 mm of the cap over the edge
+BOUNDARY_Y = EDGE_Y + 0.021  # cap centre at the boundary: 1 mm of the cap over the edge (nominal, world)
+BOUNDARY_LOCAL_Y = EDGE_LOCAL_Y + 0.021  # the same in the platform's frame
+PEG_STAND_HALF = 0.05  # half-side of the peg's square stand
+PALLET_OUTER = PALLET_INNER + 0.01  # half-side of the pallet's outer walls
 Z_SAFE = 0.36
 HOME_QPOS = [0.0, 0.0, 0.0, -1.57079, 0.0, 1.57079, -0.7853]
 HOME_EE = np.array([0.5545, 0.0, 0.5211, 0.0, 0.70714, 0.70707, 0.0])
@@ -38,9 +47,27 @@ HOME_EE[3:] /= np.linalg.norm(HOME_EE[3:])
 
 FIXTURES = ("platform", "peg", "pallet")
 
+#: how far each fixture moves between problems (times the ``fixture_jitter`` param): a square of
+#: +-xy_m in world x and y and a yaw of +-yaw_deg about its reference point. The platform moves less
+#: (it feeds the inspection; its boundary's side grasp is the pose the Panda reaches least freely).
+#: Layouts where footprints would overlap are redrawn (``instances.sample_fixtures``).
+FIXTURE_RANGES: dict[str, FixtureRange] = {
+    "platform": FixtureRange(xy_m=0.03, yaw_deg=10.0),
+    "peg": FixtureRange(xy_m=0.08, yaw_deg=30.0),
+    "pallet": FixtureRange(xy_m=0.08, yaw_deg=30.0),
+}
+
+#: half-extents (x, y) of each fixture's footprint on the floor, in its frame (for the layout check).
+FOOTPRINT_HALF: dict[str, tuple[float, float]] = {
+    "platform": (float(PLATFORM_HALF[0]), float(PLATFORM_HALF[1])),
+    "peg": (PEG_STAND_HALF, PEG_STAND_HALF),
+    "pallet": (PALLET_OUTER, PALLET_OUTER),
+}
+
 
 def fixture_poses() -> dict[str, np.ndarray]:
-    """Fixture name -> (7,) world pose (position of the reference point above, identity orientation)."""
+    """Fixture name -> nominal (7,) world pose (position of the reference point above, identity
+    orientation), in the order the fixture sampler draws them."""
     ident = [1.0, 0.0, 0.0, 0.0]
     return {
         "platform": np.array([*PLATFORM_CENTER, PLATFORM_TOP, *ident]),
@@ -100,7 +127,9 @@ def world_xml() -> str:
             ),
         ]
     )
-    stand = box_geom("peg_stand", (0, 0, -PEG_POS[2] / 2), (0.05, 0.05, PEG_POS[2] / 2), "0.4 0.4 0.45 1")
+    stand = box_geom(
+        "peg_stand", (0, 0, -PEG_POS[2] / 2), (PEG_STAND_HALF, PEG_STAND_HALF, PEG_POS[2] / 2), "0.4 0.4 0.45 1"
+    )
     post = box_geom("peg_post", (0, 0, PEG_HEIGHT / 2), (PEG_HALF, PEG_HALF, PEG_HEIGHT / 2), "0.7 0.2 0.2 1")
     pallet = open_box_geoms(
         "pallet", (PALLET_INNER, PALLET_INNER), 0.01, PALLET_WALL_H, PALLET_POS[2], "0.3 0.45 0.3 1"

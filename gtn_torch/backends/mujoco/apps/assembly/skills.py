@@ -1,8 +1,10 @@
 """The assembly cell's skill library and its scripted demonstrator (the expert's waypoints per skill).
 
-Each ``_<skill>(branch, ee, cap, v)`` returns the waypoints of one execution from the hand pose ``ee``
-(7,) with the cap at ``cap`` (7,); ``v`` varies it like a human demonstrator (identity when nominal).
-Held-object motions are planned for the cap's measured pose in the hand, so slip is accounted for.
+Each ``_<skill>(branch, ee, cap, fx, v)`` returns the waypoints of one execution from the hand pose
+``ee`` (7,) with the cap at ``cap`` (7,) and the fixtures at ``fx`` (name -> (7,), as the state reports
+them: they move between problems); ``v`` varies it like a human demonstrator (identity when nominal).
+Targets are planned in the fixture's frame (``to_world``), held-object motions for the cap's measured
+pose in the hand, so slip is accounted for.
 """
 
 from __future__ import annotations
@@ -12,23 +14,23 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gtn_torch.backends.mujoco.apps.assembly.perception import cap_axis, square_yaw
+from gtn_torch.backends.mujoco.apps.assembly.perception import cap_axis, fixture, square_yaw, square_yaw_on
 from gtn_torch.backends.mujoco.apps.assembly.scene import (
-    BOUNDARY_Y,
+    BOUNDARY_LOCAL_Y,
     CAP_HALF,
-    EDGE_Y,
-    PALLET_POS,
-    PEG_POS,
-    PLATFORM_TOP,
+    EDGE_LOCAL_Y,
+    FIXTURES,
     Z_SAFE,
 )
+from gtn_torch.backends.mujoco.apps.fixtures import fixture_yaw, to_local, to_world
 from gtn_torch.backends.mujoco.apps.poses import axis_world, compose, inverse, pose, rot, to_np, tool_down, wrap, yaw_of
 from gtn_torch.backends.mujoco.apps.scripting import Variation, Waypoint
 from gtn_torch.skills.spec import SkillSpec
 from gtn_torch.state import State
 
-# the side grasp: tool pointing +y (horizontal, from beyond the -y edge), finger axis along world x,
-# tool x up (the Panda reaches this with a comfortable configuration; pointing +x near the base it cannot)
+# the side grasp at the nominal platform: tool pointing +y (horizontal, from beyond the -y edge), finger
+# axis along world x, tool x up (the Panda reaches this with a comfortable configuration; pointing +x near
+# the base it cannot). At a turned platform the grasp turns with it: Rz(platform yaw) * R_SIDE.
 R_SIDE = Rotation.from_matrix(np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
 
 
@@ -49,9 +51,11 @@ def skill_specs() -> dict[str, SkillSpec]:
 
 
 def script(skill: str, branch: str, state: State, goal: State, v: Variation) -> list[Waypoint]:
-    """The waypoints of the scripted ``(skill, branch)`` from ``state`` (the goal does not shape them here)."""
+    """The waypoints of the scripted ``(skill, branch)`` from ``state`` (the goal does not shape them here;
+    the fixtures are where ``state`` reports them)."""
     ee = to_np(state.ee_pose)
     cap = to_np(state.object_pose("cap"))
+    fx = {name: fixture(state, name) for name in FIXTURES}
     build = {
         "pick": _pick,
         "re_orient": _re_orient,
@@ -59,7 +63,7 @@ def script(skill: str, branch: str, state: State, goal: State, v: Variation) -> 
         "attach": _attach,
         "drop": _drop,
     }[skill]
-    return build(branch, ee, cap, v)
+    return build(branch, ee, cap, fx, v)
 
 
 def grasp_transform(ee: np.ndarray, cap: np.ndarray) -> np.ndarray:
@@ -67,19 +71,22 @@ def grasp_transform(ee: np.ndarray, cap: np.ndarray) -> np.ndarray:
     return compose(inverse(ee), cap)
 
 
-def _pick(branch: str, ee: np.ndarray, cap: np.ndarray, v: Variation) -> list[Waypoint]:
+def _pick(branch: str, ee: np.ndarray, cap: np.ndarray, fx: dict[str, np.ndarray], v: Variation) -> list[Waypoint]:
     """Grasp the cap on the platform: from above (lying, standing) or from the side at the -y edge."""
     g_open, g_close = 0.0, 1.0
+    plat = fx["platform"]
     if branch == "boundary":
-        r = Rotation.from_euler("z", square_yaw(cap) + v.yaw()) * R_SIDE
-        z = cap[2] + 0.003 + v.contact(1)[0]
+        # in the platform's frame: approach from beyond its -y edge, square to the cap's sides
+        r = Rotation.from_euler("z", fixture_yaw(plat) + square_yaw_on(cap, plat) + v.yaw()) * R_SIDE
+        c = to_local(plat, cap[:3])
+        z = c[2] + 0.003 + v.contact(1)[0]
         v.contact(1)  # an unused draw, kept: it is part of the random stream of every recorded demo
-        x = cap[0] + v.contact(1)[0]
-        y = cap[1] + 0.002 + v.contact(1)[0]
-        pre = pose([x, EDGE_Y - 0.09, z + 0.07] + v.free(), r)
-        front = pose([x, EDGE_Y - 0.07, z], r)
-        grasp = pose([x, y, z], r)
-        lift = pose([x, y - 0.01, z + 0.10] + v.free(), r)
+        x = c[0] + v.contact(1)[0]
+        y = c[1] + 0.002 + v.contact(1)[0]
+        pre = pose(to_world(plat, np.array([x, EDGE_LOCAL_Y - 0.09, z + 0.07])) + v.free(), r)
+        front = pose(to_world(plat, np.array([x, EDGE_LOCAL_Y - 0.07, z])), r)
+        grasp = pose(to_world(plat, np.array([x, y, z])), r)
+        lift = pose(to_world(plat, np.array([x, y - 0.01, z + 0.10])) + v.free(), r)
         return [
             Waypoint(pre, v.t(2.2), g_open, via=v.via()),
             Waypoint(front, v.t(0.8), g_open),
@@ -94,7 +101,7 @@ def _pick(branch: str, ee: np.ndarray, cap: np.ndarray, v: Variation) -> list[Wa
     else:
         yaw = square_yaw(cap)
     r = tool_down(yaw + v.yaw())
-    z = PLATFORM_TOP + CAP_HALF + 0.004 + v.contact(1)[0]
+    z = plat[2] + CAP_HALF + 0.004 + v.contact(1)[0]
     xy = cap[:2] + v.contact(2)
     above = pose([xy[0], xy[1], Z_SAFE] + v.free(), r)
     pre = pose([xy[0], xy[1], z + 0.07], r)
@@ -114,17 +121,22 @@ def tcp_for(cap_target_pos: np.ndarray, r_tcp: Rotation, grasp: np.ndarray) -> n
     return pose(cap_target_pos - r_tcp.apply(grasp[:3]), r_tcp)
 
 
-def _re_orient(branch: str, ee: np.ndarray, cap: np.ndarray, v: Variation) -> list[Waypoint]:
+def _re_orient(branch: str, ee: np.ndarray, cap: np.ndarray, fx: dict[str, np.ndarray], v: Variation) -> list[Waypoint]:
     """Turn a cap held lying about the finger axis so its opening faces down; set it down standing."""
     grasp = grasp_transform(ee, cap)
     r0 = rot(ee[3:])
+    plat = fx["platform"]
+    top = plat[2]
     # rotate about the finger axis (tool y) so that the opening turns down
     theta = -math.pi / 2 if branch == "opening_left" else math.pi / 2
     r1 = r0 * Rotation.from_euler("y", theta)
-    xy = np.array([np.clip(cap[0], 0.52, 0.59), np.clip(cap[1], -0.05, 0.05)]) + v.contact(2)
-    place_c = np.array([xy[0], xy[1], PLATFORM_TOP + CAP_HALF + 0.028])
-    up = tcp_for(np.array([cap[0], cap[1], PLATFORM_TOP + 0.15]), r0, grasp)
-    turn = tcp_for(np.array([xy[0], xy[1], PLATFORM_TOP + 0.13]), r1, grasp)
+    # set it down in the middle of the platform (its frame: x in [-0.03, 0.04], y in [-0.05, 0.05])
+    c = to_local(plat, cap[:3])
+    mid = to_world(plat, np.array([np.clip(c[0], -0.03, 0.04), np.clip(c[1], -0.05, 0.05), 0.0]))
+    xy = mid[:2] + v.contact(2)
+    place_c = np.array([xy[0], xy[1], top + CAP_HALF + 0.028])
+    up = tcp_for(np.array([cap[0], cap[1], top + 0.15]), r0, grasp)
+    turn = tcp_for(np.array([xy[0], xy[1], top + 0.13]), r1, grasp)
     place = tcp_for(place_c, r1, grasp)
     back_dir = -r1.apply([0.0, 0.0, 1.0])
     retreat = pose(place[:3] + 0.06 * back_dir + [0, 0, 0.03], r1)
@@ -139,15 +151,17 @@ def _re_orient(branch: str, ee: np.ndarray, cap: np.ndarray, v: Variation) -> li
     ]
 
 
-def _translate(branch: str, ee: np.ndarray, cap: np.ndarray, v: Variation) -> list[Waypoint]:
+def _translate(branch: str, ee: np.ndarray, cap: np.ndarray, fx: dict[str, np.ndarray], v: Variation) -> list[Waypoint]:
     """Set a standing cap held from above down at the boundary, squared to the edge."""
     grasp = grasp_transform(ee, cap)
     r0 = rot(ee[3:])
-    # square the cap to the edge: turn the hand by the cap's yaw residual
-    r1 = Rotation.from_euler("z", -square_yaw(cap) + v.yaw() * 0.3) * r0
-    x = float(np.clip(cap[0], 0.51, 0.59))
-    tgt = np.array([x + v.contact(1)[0], BOUNDARY_Y + v.contact(1)[0], PLATFORM_TOP + CAP_HALF + 0.003])
-    lift = tcp_for(np.array([cap[0], cap[1], PLATFORM_TOP + 0.10]), r0, grasp)
+    plat = fx["platform"]
+    # square the cap to the edge: turn the hand by the cap's yaw residual to the platform's sides
+    r1 = Rotation.from_euler("z", -square_yaw_on(cap, plat) + v.yaw() * 0.3) * r0
+    # the boundary in the platform's frame (x within 40 mm of the edge's middle)
+    x = float(np.clip(to_local(plat, cap[:3])[0], -0.04, 0.04))
+    tgt = to_world(plat, np.array([x + v.contact(1)[0], BOUNDARY_LOCAL_Y + v.contact(1)[0], CAP_HALF + 0.003]))
+    lift = tcp_for(np.array([cap[0], cap[1], plat[2] + 0.10]), r0, grasp)
     above = tcp_for(tgt + [0, 0, 0.07], r1, grasp)
     place = tcp_for(tgt, r1, grasp)
     retreat = pose(place[:3] + [0.0, 0.0, 0.10] + v.free(), r1)
@@ -160,16 +174,19 @@ def _translate(branch: str, ee: np.ndarray, cap: np.ndarray, v: Variation) -> li
     ]
 
 
-def _attach(branch: str, ee: np.ndarray, cap: np.ndarray, v: Variation) -> list[Waypoint]:
-    """Lower the held standing cap over the peg's post and release it."""
+def _attach(branch: str, ee: np.ndarray, cap: np.ndarray, fx: dict[str, np.ndarray], v: Variation) -> list[Waypoint]:
+    """Lower the held standing cap over the peg's (square) post and release it."""
     grasp = grasp_transform(ee, cap)
+    peg = fx["peg"]
     r_cap_now = rot(cap[3:])
-    # target cap orientation: upright, yaw the nearest multiple of 90 deg to its current yaw
+    # target cap orientation: upright, square to the post: the peg's yaw plus the multiple of 90 deg
+    # nearest to the cap's current yaw
     yaw = yaw_of(r_cap_now, 0)
-    yaw_t = round(yaw / (math.pi / 2)) * (math.pi / 2)
+    yaw_p = fixture_yaw(peg)
+    yaw_t = yaw_p + round((yaw - yaw_p) / (math.pi / 2)) * (math.pi / 2)
     r_cap_t = Rotation.from_euler("z", yaw_t)
     r_tcp = r_cap_t * rot(grasp[3:]).inv()
-    seat = PEG_POS + [0.0, 0.0, CAP_HALF + 0.002]
+    seat = to_world(peg, np.array([0.0, 0.0, CAP_HALF + 0.002]))
     lift = pose(ee[:3] + [0, 0, 0.05], rot(ee[3:]))
     above = tcp_for(seat + [0, 0, 0.08] + v.free() * 0.5, r_tcp, grasp)
     near = tcp_for(seat + [0, 0, 0.035], r_tcp, grasp)
@@ -185,7 +202,7 @@ def _attach(branch: str, ee: np.ndarray, cap: np.ndarray, v: Variation) -> list[
     ]
 
 
-def _drop(branch: str, ee: np.ndarray, cap: np.ndarray, v: Variation) -> list[Waypoint]:
+def _drop(branch: str, ee: np.ndarray, cap: np.ndarray, fx: dict[str, np.ndarray], v: Variation) -> list[Waypoint]:
     """Lay the held cap into the pallet (a side-grasped cap is turned to lying on the way)."""
     grasp = grasp_transform(ee, cap)
     r0 = rot(ee[3:])
@@ -195,8 +212,10 @@ def _drop(branch: str, ee: np.ndarray, cap: np.ndarray, v: Variation) -> list[Wa
         r1 = r0 * Rotation.from_euler("y", theta)
     else:
         r1 = r0
-    tgt = PALLET_POS + [0.0, 0.0, CAP_HALF + 0.015] + np.concatenate([v.free(2), [0.0]])
-    lift = pose(ee[:3] + [0.0, -0.03 if branch == "from_side" else 0.0, 0.06], r0)
+    tgt = to_world(fx["pallet"], np.array([0.0, 0.0, CAP_HALF + 0.015])) + np.concatenate([v.free(2), [0.0]])
+    # a side-grasped cap first backs out beyond the platform's -y edge (its frame), then rises
+    back = rot(fx["platform"][3:]).apply([0.0, -0.03 if branch == "from_side" else 0.0, 0.0])
+    lift = pose(ee[:3] + back + [0.0, 0.0, 0.06], r0)
     above = tcp_for(tgt + [0, 0, 0.12], r1, grasp)
     low = tcp_for(tgt, r1, grasp)
     retreat = pose(low[:3] + [0, 0, 0.15] + v.free(), r1)
