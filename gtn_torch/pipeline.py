@@ -8,6 +8,8 @@ selector factories) so every ablation is a different argument, not a different c
 from __future__ import annotations
 
 import fcntl
+import hashlib
+import json
 import logging
 import os
 import time
@@ -39,10 +41,13 @@ def prepare_demonstrations(
     app: Application, cache_dir: str | Path, demos_per_branch: int = 2, seed: int = 0
 ) -> tuple[list[Demonstration], Path]:
     """Load the application's demonstrations from ``cache_dir``, or record them with the scripted
-    demonstrator and save them there first (HDF5; the file name holds application, count and seed)."""
+    demonstrator and save them there first (HDF5; the file name holds application, demonstrator version,
+    a digest of the problem distribution's params, count and seed, so demos of another distribution are
+    never reused)."""
     from gtn_torch.backends.mujoco.demonstrator import DEMONSTRATOR_VERSION, generate_demonstrations
 
-    name = f"{app.name}_demos_v{DEMONSTRATOR_VERSION}_n{demos_per_branch}_seed{seed}.h5"
+    params = hashlib.sha1(json.dumps(app.params, sort_keys=True).encode()).hexdigest()[:8]
+    name = f"{app.name}_demos_v{DEMONSTRATOR_VERSION}_p{params}_n{demos_per_branch}_seed{seed}.h5"
     path = Path(cache_dir) / name
     path.parent.mkdir(parents=True, exist_ok=True)
     # Parallel sweep jobs share the cache: one records while the others wait on the lock, and the

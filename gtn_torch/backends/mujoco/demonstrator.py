@@ -31,7 +31,7 @@ from gtn_torch.errors import GtnInputError
 from gtn_torch.state import State
 
 #: Bumped whenever the scripted demonstrations change (cached demo files carry it in their name).
-DEMONSTRATOR_VERSION = 3
+DEMONSTRATOR_VERSION = 4
 
 #: A further demo of a (skill, branch) is recorded only where each of the skill's goal frames (the task's
 #: goal poses of its ``goal_objects``) differs by at least this much (m) along each horizontal axis from

@@ -109,6 +109,7 @@ rules:
         # 10-32 mm inside the -y edge, away from the corners, square to the edge (yaw mod 90 within 12)
         - {of: cap, frame: platform, x: [-0.06, 0.06], y: [-0.110, -0.088], z: [0.0, 0.045]}
         - of: cap
+          frame: platform  # square to the platform's edge, which turns with the platform
           roll: [-15, 15]
           pitch: [-15, 15]
           yaw: [[-12, 12], [78, 102], [168, 180], [-180, -168], [-102, -78]]
