@@ -9,6 +9,7 @@ method:
   policy:
     time_budget_s: 300.0
 loop:
+  n_train: 0   # TMP learns nothing: its searches in a learning phase would only cost time
   n_test: 10
   progress: false
   figure_every: 0
