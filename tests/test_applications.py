@@ -84,12 +84,13 @@ def test_instances_reproducible_and_distribution_matches_params():
         assert abs(freq - want) < 4 * math.sqrt(want * (1 - want) / n), key
     # the sampled case agrees with the rule's classification of the sampled pose
     for info, s in zip(cases[:300], range(300)):
-        box = app.sample_instance(s).initial.objects["box"].numpy()
-        corner = bs.corner_of(box)
+        inst = app.sample_instance(s)
+        box, src = inst.initial.objects["box"].numpy(), inst.initial.objects["source_bin"].numpy()
+        corner = bs.corner_of(box, src)
         if info["case"].startswith("corner"):
             assert corner == info["case"][-2:]
         else:
-            assert corner is None and bs.pick_branch(box) == info["case"]
+            assert corner is None and bs.pick_branch(box, src) == info["case"]
         assert bs.barcode_face(box) == info["barcode"]
 
 
@@ -106,7 +107,8 @@ def test_assembly_distribution_and_cases():
         cap = inst.initial.objects["cap"].numpy()
         kind = asm.cap_orientation(cap)
         assert kind == ("standing" if inst.info["case"].startswith("standing") else "lying")
-        assert asm.at_boundary(cap) == (inst.info["case"] == "standing_boundary")
+        platform = inst.initial.objects["platform"].numpy()
+        assert asm.at_boundary(cap, platform) == (inst.info["case"] == "standing_boundary")
         assert app.target_of(inst.goal) == inst.info["target"]
         assert not app.is_solved(inst.initial, inst.goal)
 
@@ -118,8 +120,9 @@ def _held_state(app, ee, obj_name, obj_pose, facts=None):
 
 def test_assembly_rules_on_constructed_states():
     """The paper's example (standing cap -> pallet: pick, translate, pick, drop) and the other branches,
-    on hand-made states (the cap's pose relative to the hand as each skill leaves it)."""
-    app = Assembly()
+    on hand-made states (the cap's pose relative to the hand as each skill leaves it); the fixtures at
+    their nominal poses (moved fixtures: tests/test_assembly_fixtures.py)."""
+    app = Assembly({"fixture_jitter": 0.0})
     fx = app.fixture_poses()
     from scipy.spatial.transform import Rotation
 
@@ -172,7 +175,7 @@ def test_bin_rules_on_constructed_states():
     """The paper's example (corner, barcode on top: press_shift, pick_bin, flip, scan, drop_bin)."""
     from scipy.spatial.transform import Rotation
 
-    app = BinSorting()
+    app = BinSorting({"fixture_jitter": 0.0})  # hand-made states at the nominal layout
     fx = app.fixture_poses()
     seed = find_seed(
         app,
@@ -278,9 +281,8 @@ def test_expert_success_rates_many_seeds(name):
     be = app.make_backend()
     rate, per = _rates(app, be, range(1000, 1100))
     print(name, rate, per)
-    # target 0.98; bin sorting measures 0.96 (known gap: after a flip the re-grasp can be off-centre and
-    # the box lands up to 3 cm from its slot), so its bound is 0.95
-    assert rate >= (0.98 if name == "assembly" else 0.95)
+    # target 0.98 (bin sorting measures 1.0 here and on its tuning seeds 5000-5099: docs/bin_sorting.md)
+    assert rate >= 0.98
     total = sum(n for n, _ in per.values())
     assert sum(k for _, k in per.values()) / total >= 0.95
     for dec, (n, k) in per.items():

@@ -220,18 +220,18 @@ def test_terminal_with_an_application_describes_in_words_and_explains_in_help():
         inst = app.sample_instance(seed)
         lines = app.describe(inst.initial, inst.goal)
         skill, branch = app.expert_decision(inst.initial, inst.goal)
-        box = inst.initial.object_pose("box").numpy()
+        box, src = inst.initial.object_pose("box").numpy(), inst.initial.object_pose("source_bin").numpy()
         text = " | ".join(lines)
         # the named region agrees with the expert's decision rules (an independent classification)
         if skill == "press_shift":
             c = branch[-2:]
             assert f"({'+' if c[0] == 'p' else '-'}x, {'+' if c[1] == 'p' else '-'}y) corner" in text
-        elif pick_branch(box) == "centre":
+        elif pick_branch(box, src) == "centre":
             assert "centre region" in text
         else:
-            wall = pick_branch(box)[-2:]
+            wall = pick_branch(box, src)[-2:]
             assert f"near the {'+' if wall[1] == 'p' else '-'}{wall[0]} wall" in text
-            assert f"{100 * wall_distances(box)[wall]:.1f}" in text
+            assert f"{100 * wall_distances(box, src)[wall]:.1f}" in text
         face = inst.initial.facts["barcode_face"]
         assert {"top": "barcode up", "bottom": "barcode down", "side": "barcode on a side"}[face] in text
         seen.add(skill)

@@ -7,6 +7,7 @@ import numpy as np
 from gtn_torch.backends.mujoco.apps.bin_sorting.perception import (
     barcode_face,
     corner_of,
+    fixture,
     held,
     in_scan_zone,
     in_source_bin,
@@ -15,27 +16,29 @@ from gtn_torch.backends.mujoco.apps.bin_sorting.perception import (
     target_of,
     wall_distances,
 )
-from gtn_torch.backends.mujoco.apps.bin_sorting.scene import CORNERS, SCAN_ZONE, WALL_NEAR
+from gtn_torch.backends.mujoco.apps.bin_sorting.scene import CORNERS, SCAN_ZONE_LOCAL, WALL_NEAR
+from gtn_torch.backends.mujoco.apps.fixtures import to_world
 from gtn_torch.backends.mujoco.apps.poses import to_np
 from gtn_torch.state import State
 
 
 def describe(state: State, goal: State) -> list[str]:
     """Where the box is (named regions of the source bin, distances to its walls in cm), how the
-    barcode lies, whether it is scanned and where the goal puts it."""
+    barcode lies, whether it is scanned and where the goal puts it (walls named in the bin's frame)."""
     box = to_np(state.object_pose("box"))
-    d = wall_distances(box)
+    src, scanner = fixture(state, "source_bin"), fixture(state, "scanner")
+    d = wall_distances(box, src)
     wall_name = {"xp": "+x wall", "xn": "-x wall", "yp": "+y wall", "yn": "-y wall"}
     lines = []
     if held(state):
         lines.append("box: held by the suction cup")
-        if in_scan_zone(box[:3]):
+        if in_scan_zone(box[:3], scanner):
             lines.append("box: inside the scanner's read zone")
         else:
-            gap = 100 * float(np.linalg.norm(box[:3] - SCAN_ZONE))
+            gap = 100 * float(np.linalg.norm(box[:3] - to_world(scanner, SCAN_ZONE_LOCAL)))
             lines.append(f"box: {gap:.1f} cm from the scanner's read zone")
-    elif in_source_bin(box[:3]):
-        corner = corner_of(box)
+    elif in_source_bin(box[:3], src):
+        corner = corner_of(box, src)
         nearest = min(d, key=d.get)
         if corner is not None:
             sx, sy = ("+x" if corner[0] == "p" else "-x"), ("+y" if corner[1] == "p" else "-y")
@@ -46,9 +49,9 @@ def describe(state: State, goal: State) -> list[str]:
             where = "in the centre region of the source bin"
         walls = ", ".join(f"{wall_name[w]} {100 * d[w]:.1f}" for w in sorted(d, key=d.get)[:2])
         lines.append(f"box: {where} (box centre to the nearest walls: {walls} cm)")
-    elif in_target_bin(box[:3]):
+    elif in_target_bin(box[:3], fixture(state, "target_bin")):
         lines.append("box: in the target bin")
-    elif on_sort_table(box[:3]):
+    elif on_sort_table(box[:3], fixture(state, "sort_area")):
         lines.append("box: on the sorting table")
     else:
         lines.append(f"box: outside every bin and table, at {100 * box[:3].round(3)} cm")

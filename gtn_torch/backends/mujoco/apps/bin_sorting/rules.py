@@ -9,6 +9,7 @@ from __future__ import annotations
 from gtn_torch.backends.mujoco.apps.bin_sorting.perception import (
     barcode_face,
     corner_of,
+    fixture,
     held,
     pick_branch,
     target_of,
@@ -24,7 +25,8 @@ def next_skill(state: State, goal: State) -> tuple[str, str]:
         if not state.facts.get("scanned", False):
             return ("flip", "default") if barcode_face(box) == "top" else ("scan", "default")
         return ("drop_bin", "default") if target_of(goal) == "target_bin" else ("sort", "default")
-    corner = corner_of(box)
+    src = fixture(state, "source_bin")
+    corner = corner_of(box, src)
     if corner is not None:
         return ("press_shift", f"corner_{corner}")
-    return ("pick_bin", pick_branch(box))
+    return ("pick_bin", pick_branch(box, src))

@@ -10,8 +10,11 @@
     sort_area     fixed table (top z = 0.05) with 2 x 3 slots for product "B".
 Tool: the suction cup (friction 2, so it can press-and-shift a box by friction).
 
-The fixtures sit at the nominal poses below in every problem; ``fixture_poses()`` is the one place
-that says where they are as poses (what ``State.objects`` reports and skills use as frames).
+The constants below are the fixtures' *nominal* poses (``fixture_poses()``, the MJCF). A problem moves
+each fixture within ``FIXTURE_RANGES`` (``instances.sample_instance``, scaled by ``fixture_jitter``), so
+every rule, script and test reads a fixture's pose from the ``State`` and works in the fixture's frame;
+the ``*_LOCAL`` constants are the places inside a fixture in its own frame (the world constants
+``SLOTS`` / ``SCAN_ZONE`` are the nominal layout's, for the MJCF and the docs only).
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import math
 
 import numpy as np
 
+from gtn_torch.backends.mujoco.apps.fixtures import FixtureRange, fixture_yaw
 from gtn_torch.backends.mujoco.apps.mjcf import box_geom, open_box_geoms
 
 SRC_POS = np.array([0.56, 0.0, 0.02])
@@ -47,6 +51,60 @@ WALLS = ("xp", "xn", "yp", "yn")
 CORNERS = ("pp", "pn", "np", "nn")  # signs of (x, y) of the corner in the bin frame
 
 FIXTURES = ("source_bin", "target_bin", "sort_area", "scanner", "flip_station")
+
+# places inside a fixture, in the fixture's frame (the nominal world constants minus the fixture's
+# nominal position: exact in floating point, so nominal problems are bit-identical to fixed fixtures)
+SLOTS_LOCAL = [s - SORT_POS[:2] for s in SLOTS]
+SCAN_ZONE_LOCAL = np.array([0.0, 0.0, 0.10])
+
+#: how far each fixture moves between problems (times the ``fixture_jitter`` param); see docs/bin_sorting.md
+FIXTURE_RANGES: dict[str, FixtureRange] = {
+    "source_bin": FixtureRange(xy_m=0.04, yaw_deg=10.0),
+    "target_bin": FixtureRange(xy_m=0.08, yaw_deg=30.0),
+    "sort_area": FixtureRange(xy_m=0.05, yaw_deg=15.0),
+    "scanner": FixtureRange(xy_m=0.08, yaw_deg=30.0),
+    "flip_station": FixtureRange(xy_m=0.06, yaw_deg=20.0),
+}
+
+#: half sizes (x, y) of each fixture's footprint in its frame, with what the expert puts there: the
+#: scanner's 60 mm post grown to its 80 mm read zone (the held box is carried to its middle)
+FOOTPRINTS: dict[str, tuple[float, float]] = {
+    "source_bin": (SRC_HALF + 0.01, SRC_HALF + 0.01),
+    "target_bin": (TGT_HALF + 0.01, TGT_HALF + 0.01),
+    "sort_area": (float(SORT_HALF[0]), float(SORT_HALF[1])),
+    "scanner": (SCAN_ZONE_HALF, SCAN_ZONE_HALF),
+    "flip_station": (FLIP_HALF, FLIP_HALF),
+}
+#: the smallest gap (m) between two fixtures' footprints a layout may have
+FIXTURE_CLEARANCE = 0.02
+
+
+def footprint_gap(a: np.ndarray, ha: tuple[float, float], b: np.ndarray, hb: tuple[float, float]) -> float:
+    """The gap (m) between two rectangles on the floor (poses (7,), half sizes in their frames) along the
+    best separating axis; negative where they overlap."""
+
+    def corners(p, h):
+        c, s = math.cos(fixture_yaw(p)), math.sin(fixture_yaw(p))
+        axes = np.array([[c, s], [-s, c]])
+        pts = np.array([p[:2] + sx * h[0] * axes[0] + sy * h[1] * axes[1] for sx in (-1, 1) for sy in (-1, 1)])
+        return pts, axes
+
+    (pa, axa), (pb, axb) = corners(a, ha), corners(b, hb)
+    best = -math.inf
+    for ax in (*axa, *axb):
+        da, db = pa @ ax, pb @ ax
+        best = max(best, db.min() - da.max(), da.min() - db.max())
+    return float(best)
+
+
+def layout_clear(poses: dict[str, np.ndarray], clearance: float = FIXTURE_CLEARANCE) -> bool:
+    """Whether every two fixtures' footprints are at least ``clearance`` apart."""
+    names = [n for n in FIXTURES if n in poses]
+    return all(
+        footprint_gap(poses[a], FOOTPRINTS[a], poses[b], FOOTPRINTS[b]) >= clearance
+        for i, a in enumerate(names)
+        for b in names[i + 1 :]
+    )
 
 
 def fixture_poses() -> dict[str, np.ndarray]:

@@ -11,6 +11,7 @@ from gtn_torch.backends.mujoco.apps.bin_sorting.perception import (
     box_flat,
     box_square_yaw,
     corner_of,
+    fixture,
     held,
     in_source_bin,
     in_target_bin,
@@ -32,13 +33,14 @@ def tolerances() -> dict[str, float]:
     }
 
 
-def at_slot(box: np.ndarray, goal_box: np.ndarray, tol: dict[str, float]) -> bool:
-    """The box (7,) rests flat in the goal's slot (``goal_box`` (7,)), square to the rows."""
+def at_slot(box: np.ndarray, goal_box: np.ndarray, sort: np.ndarray, tol: dict[str, float]) -> bool:
+    """The box (7,) rests flat in the goal's slot (``goal_box`` (7,)), square to the rows of the sort
+    area ``sort`` (7,)."""
     return bool(
         np.linalg.norm(box[:2] - goal_box[:2]) < tol["slot_xy_m"]
         and abs(box[2] - goal_box[2]) < tol["slot_z_m"]
         and box_flat(box, tol["flat_rad"])
-        and abs(box_square_yaw(box)) < tol["slot_yaw_rad"]
+        and abs(box_square_yaw(box, sort)) < tol["slot_yaw_rad"]
     )
 
 
@@ -48,8 +50,8 @@ def is_solved(state: State, goal: State, tol: dict[str, float]) -> bool:
         return False
     box = to_np(state.object_pose("box"))
     if target_of(goal) == "target_bin":
-        return in_target_bin(box[:3])
-    return at_slot(box, to_np(goal.object_pose("box")), tol)
+        return in_target_bin(box[:3], fixture(state, "target_bin"))
+    return at_slot(box, to_np(goal.object_pose("box")), fixture(state, "sort_area"), tol)
 
 
 def is_failed(state: State, goal: State, tol: dict[str, float]) -> bool:
@@ -57,7 +59,7 @@ def is_failed(state: State, goal: State, tol: dict[str, float]) -> bool:
     if is_solved(state, goal, tol) or held(state):
         return False
     box = to_np(state.object_pose("box"))
-    if in_source_bin(box[:3]) and box_flat(box) and not state.facts.get("scanned", False):
+    if in_source_bin(box[:3], fixture(state, "source_bin")) and box_flat(box) and not state.facts.get("scanned", False):
         return False
     return True
 
@@ -65,7 +67,10 @@ def is_failed(state: State, goal: State, tol: dict[str, float]) -> bool:
 def effect_reached(
     skill: str, branch: str, before: State, after: State, tol: dict[str, float], goal: State | None = None
 ) -> bool:
-    """Whether one execution of ``(skill, branch)`` did what the skill is for."""
+    """Whether one execution of ``(skill, branch)`` did what the skill is for. ``sort`` with the task's
+    ``goal`` known is the task's own slot test (``at_slot``: one tolerance for one effect); without it,
+    released flat on the sorting table and square to its rows."""
+    src = fixture(after, "source_bin")
     box0 = to_np(before.object_pose("box"))
     box = to_np(after.object_pose("box"))
     if skill == "pick_bin":
@@ -73,9 +78,9 @@ def effect_reached(
     if skill == "press_shift":
         return (
             not held(after)
-            and in_source_bin(box[:3])
+            and in_source_bin(box[:3], src)
             and box_flat(box)
-            and corner_of(box) is None
+            and corner_of(box, src) is None
             and np.linalg.norm(box[:2] - box0[:2]) > 0.02
         )
     if skill == "flip":
@@ -83,10 +88,11 @@ def effect_reached(
     if skill == "scan":
         return held(after) and bool(after.facts.get("scanned", False))
     if skill == "drop_bin":
-        return not held(after) and in_target_bin(box[:3])
-    return (
-        not held(after)
-        and on_sort_table(box)
-        and box_flat(box)
-        and abs(box_square_yaw(box)) < tol["slot_yaw_rad"]
-    )  # sort
+        return not held(after) and in_target_bin(box[:3], fixture(after, "target_bin"))
+    # sort
+    sort = fixture(after, "sort_area")
+    if held(after):
+        return False
+    if goal is not None:
+        return at_slot(box, to_np(goal.object_pose("box")), sort, tol)
+    return on_sort_table(box, sort) and box_flat(box) and abs(box_square_yaw(box, sort)) < tol["slot_yaw_rad"]
