@@ -197,3 +197,114 @@ def test_further_goal_demos_need_a_new_goal_on_both_axes():
     assert _new_goal_situation(app, pair, goal_at(0.35, 0.42), seen)
     # skills without goal frames always record
     assert _new_goal_situation(app, ("scan", "default"), goal_at(0.45, 0.51), {("scan", "default"): seen[pair]})
+
+
+def test_release_ramp_turns_the_carried_point_back_into_the_hand():
+    """carried_point_demo: v_t = ee_t * g_t with g_t the grasp until the release, then scaled to the identity
+    over RELEASE_RAMP_STEPS from RELEASE_RAMP_DELAY_STEPS after it (positions linearly, rotations by the same
+    fraction of their rotation vector); checked against scipy, and ee_t is recovered exactly from v_t (as
+    SkillLibrary.retrieve does)."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    import gtn_torch.skills.library as library
+    from gtn_torch.skills.demos import SkillDemo
+    from gtn_torch.skills.spec import SkillSpec
+
+    spec = SkillSpec("flip", ("box", "station"), ("default",), 5)
+    T, rel, n, delay = 30, 8, library.RELEASE_RAMP_STEPS, library.RELEASE_RAMP_DELAY_STEPS
+    rng = np.random.default_rng(0)
+    R_ee = Rotation.from_rotvec(rng.normal(0, 0.5, (T, 3)))
+    p_ee = rng.normal(0, 0.2, (T, 3))
+    R_g, p_g = Rotation.from_rotvec([0.1, -0.2, 0.3]), np.array([0.01, -0.02, 0.03])
+    grip = np.where(np.arange(T) < rel, 1.0, 0.0)
+    grip[25:] = 1.0  # a regrasp: the offset stays the identity
+    obs = torch.tensor(np.c_[p_ee, R_ee.as_quat(scalar_first=True), grip])
+    box0 = np.r_[p_ee[0] + R_ee[0].apply(p_g), (R_ee[0] * R_g).as_quat(scalar_first=True)]
+    frames = torch.tensor(np.stack([obs[0, :7].numpy(), box0, [0.5, 0.2, 0.1, 1, 0, 0, 0]]))
+    demo = SkillDemo(observations=obs, frames=frames, branch="default", dt=0.04)
+    v = library.carried_point_demo(demo, spec, "box").observations
+    w = np.clip(1 - (np.arange(T) - rel - delay) / n, 0, 1)
+    for t in range(T):
+        Rg = Rotation.from_rotvec(w[t] * R_g.as_rotvec())
+        p = p_ee[t] + R_ee[t].apply(w[t] * p_g)
+        q = (R_ee[t] * Rg).as_quat(scalar_first=True)
+        assert np.allclose(v[t, :3].numpy(), p, atol=1e-9), t
+        assert abs(abs(float(v[t, 3:7].numpy() @ q)) - 1) < 1e-9
+    g = library.grasp_offset(frames, spec, "box")
+    gt = library.ramped_offsets(g, library.release_ramp(v[:, 7]))
+    back = library.compose_poses(v[:, :7], library.inverse_pose(gt))
+    assert torch.allclose(back[:, :3], obs[:, :3], atol=1e-9)
+    assert torch.allclose((back[:, 3:] * obs[:, 3:7]).sum(-1).abs(), torch.ones(T, dtype=torch.float64), atol=1e-9)
+
+
+def test_carry_rotation_is_decided_in_the_frames():
+    """carry_rotation_of: a box turned into one orientation in a (differently turned) fixture frame -> True;
+    a box carried without turning the hand (released at the start's relative orientation) -> False."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    import gtn_torch.skills.library as library
+    from gtn_torch.skills.demos import SkillDemo
+    from gtn_torch.skills.spec import SkillSpec
+
+    spec = SkillSpec("place", ("box", "fixture"), ("default",), 5)
+
+    def demo(yaw0, fixture_yaw, turn_to_fixture):
+        R0 = Rotation.from_euler("xz", [np.pi, yaw0])  # tool down, some yaw
+        Rf = Rotation.from_euler("z", fixture_yaw)
+        R1 = Rf * Rotation.from_euler("x", np.pi) if turn_to_fixture else R0
+        T = 20
+        Rs = Rotation.concatenate([R0] * 10 + [R1] * 10)
+        obs = np.c_[np.linspace([0.5, 0, 0.3], [0.3, 0.3, 0.1], T), Rs.as_quat(scalar_first=True),
+                    np.r_[np.ones(15), np.zeros(5)]]
+        box0 = np.r_[obs[0, :3] - [0, 0, 0.03], R0.as_quat(scalar_first=True)]
+        fix = np.r_[[0.3, 0.3, 0.0], Rf.as_quat(scalar_first=True)]
+        return SkillDemo(observations=torch.tensor(obs), frames=torch.tensor(np.stack([obs[0, :7], box0, fix])),
+                         branch="default", dt=0.04)
+
+    sort = [demo(0.3, 0.0, True), demo(-0.4, 0.5, True)]
+    assert library.carry_rotation_of(sort, spec, "box")
+    drop = [demo(0.3, 0.0, False), demo(0.35, 0.5, False)]  # released alike in the world by chance
+    assert not library.carry_rotation_of(drop, spec, "box")
+
+
+def test_further_demos_need_a_new_start_offset_to_the_fixture():
+    """A second pick_bin demo is recorded only where the box sits >= START_OFFSET_MIN_SPREAD_M (horizontal,
+    Euclidean) elsewhere relative to the bin than in the first; after START_OFFSET_MAX_REJECTS turned-down
+    occasions the next is taken anyway (a corner branch never starves); skills of one object always record."""
+    from types import SimpleNamespace
+
+    from gtn_torch.backends.mujoco.demonstrator import (
+        START_OFFSET_MAX_REJECTS,
+        START_OFFSET_MIN_SPREAD_M,
+        _StartSituations,
+    )
+    from gtn_torch.state import State
+
+    app = SimpleNamespace(skills={"pick_bin": SimpleNamespace(objects=("box", "source_bin")),
+                                  "press": SimpleNamespace(objects=("button",))})
+
+    def state(box_xy, bin_xy=(0.5, 0.0)):
+        pose = lambda xy, z: torch.tensor([*xy, z, 1.0, 0.0, 0.0, 0.0], dtype=torch.float64)  # noqa: E731
+        return State(torch.tensor([0.4, 0.0, 0.5, 0.0, 1.0, 0.0, 0.0], dtype=torch.float64), 0.0,
+                     {"box": pose(box_xy, 0.05), "source_bin": pose(bin_xy, 0.0), "button": pose((0.3, 0.3), 0.0)})
+
+    pair, d = ("pick_bin", "centre"), START_OFFSET_MIN_SPREAD_M
+    starts = _StartSituations()
+    assert starts.new(app, pair, state((0.50, 0.00)))  # the first demo: always
+    starts.add(app, pair, state((0.50, 0.00)))
+    assert not starts.new(app, pair, state((0.506, 0.0)))  # 6 mm apart in the bin (cause of a 4.4 cm miss)
+    assert not starts.new(app, pair, state((0.70, 0.0), bin_xy=(0.7 + 0.5 * d, 0.0)))  # elsewhere, same offset
+    assert not starts.new(app, pair, state((0.5 + 0.6 * d, 0.6 * d)))  # 0.85 d apart (each axis 0.6 d)
+    assert starts.new(app, pair, state((0.5 + 0.75 * d, 0.75 * d)))  # 1.06 d apart: Euclidean, not per axis
+    assert starts.new(app, ("pick_bin", "wall_yp"), state((0.5, 0.0)))  # pairs are separate
+    assert starts.new(app, ("press", "default"), state((0.5, 0.0)))  # one object: nothing to tell apart
+    starts.add(app, ("press", "default"), state((0.5, 0.0)))
+    assert starts.new(app, ("press", "default"), state((0.5, 0.0)))
+    # the way out: after START_OFFSET_MAX_REJECTS turned down, the next is taken; a demo resets the count
+    for _ in range(START_OFFSET_MAX_REJECTS - 3):
+        assert not starts.new(app, pair, state((0.5, 0.0)))
+    assert starts.new(app, pair, state((0.5, 0.0)))
+    starts.add(app, pair, state((0.5, 0.0)))
+    assert not starts.new(app, pair, state((0.5, 0.0)))

@@ -46,11 +46,27 @@ START_FRAME_ORIENTATION_VAR = 0.05
 HELD_OBJECT_DISTANCE_M = 0.06
 # skills that start holding an object are modelled as the motion of that object (carried_point_demo)
 MODEL_HELD_OBJECT = True
-# ... with its orientation where the demos release it in one orientation (within this angle, and within
-# half the spread at the start), e.g. a box squared to the sort rows; else the carried point keeps the
-# hand's orientation (a box dropped into a bin at any yaw: its yaw would otherwise correlate spuriously
-# with the place in two demos)
+# ... with its orientation where the demos release it in one orientation in one of the skill's other frames
+# (within this angle, and closer than the turn from the start explains it: carry_rotation_of), e.g. a box
+# squared to the sort rows; else the carried point keeps the hand's orientation (a box dropped into a bin
+# at any yaw: its yaw would otherwise correlate spuriously with the place in two demos)
 CARRY_ROTATION_MAX_SPREAD_RAD = 0.2
+# Which rule decides that (read by SkillLibrary.fit): "frames" (carry_rotation_of: the release orientation
+# in a fixture's frame vs the turn from the start) or "spread" (the former rule: world-frame release spread
+# below the limit and below half the start spread, release_orientation_spread; it turns itself off where
+# two demos happen to start alike).
+CARRY_ROTATION_RULE = "frames"
+# In a skill whose demos regrasp after the release (regrasps_after_release: a flip), the carried point
+# turns back into the hand over this many steps after the release (release_ramp), so the regrasp grasps
+# the object where it lies, centred as in the demos, not at the first grasp's offset. Only there: in a
+# skill that just lets go (sort, drop) the ramp is pure risk, the model's ramp (an average of the demos'
+# grasp offsets, e.g. box yaws of +-90 deg in the hand) not the present one's, so the recovered hand spun
+# by up to 85 deg with the open fingers still round the box (sort). 0: no ramp anywhere. Read by
+# SkillLibrary.fit and kept with the library per skill (release_ramp_steps), so retrieval undoes what
+# fitting did.
+RELEASE_RAMP_STEPS = 10
+# ... starting this many steps after the release (the release itself stays the object's pose, precise)
+RELEASE_RAMP_DELAY_STEPS = 5
 # Retrieval: a damped LQR (references at the demos' speeds, not faster ones that trip the joint-speed
 # guard) with orientation moves dearer than positions.
 DEFAULT_RETRIEVAL: dict[str, Any] = {"vel_weight": 3.0, "rotation_control_cost": 1e-4}
@@ -158,7 +174,79 @@ def release_orientation_spread(
     return float(2 * torch.acos(dots).max())
 
 
-def carried_point_demo(demo: SkillDemo, spec: SkillSpec, obj: str, rotation: bool = True) -> SkillDemo:
+def _release_index(gripper: torch.Tensor) -> int:
+    """First step with the gripper open (< 0.5), else the last step."""
+    open_ = torch.nonzero(gripper < 0.5)
+    return int(open_[0]) if len(open_) else gripper.shape[0] - 1
+
+
+def _spread(q: torch.Tensor) -> float:
+    """Largest angle (rad) between the (N, 4) quaternions ``q``."""
+    return float(2 * torch.acos((q @ q.T).abs().clamp(max=1.0)).max())
+
+
+def carry_rotation_of(demos: Sequence[SkillDemo], spec: SkillSpec, obj: str) -> bool:
+    """Whether the carried point of the held ``obj`` should have the object's orientation: the demos release
+    it in one orientation (spread below CARRY_ROTATION_MAX_SPREAD_RAD) in one of the skill's other frames (a
+    fixture, a goal pose), and that frame explains the release orientation better than the start pose does
+    (the object's turn from the start to the release, whose spread is ~0 where the hand just keeps its
+    orientation, e.g. a drop into a bin at any yaw). Both spreads are taken in frames, so it holds wherever
+    the fixtures stand and however they are turned."""
+    i_obj = 1 + spec.objects.index(obj)
+    if not [p for p in range(1, spec.n_frames) if p != i_obj]:
+        return False  # no other frame to be turned into
+    in_frame, turn = [], []
+    for dm in demos:
+        g = grasp_offset(dm.frames, spec, obj)
+        v0 = compose_poses(dm.observations[0, :7], g)
+        v = compose_poses(dm.observations[_release_index(dm.observations[:, 7]), :7], g)
+        turn.append(compose_poses(inverse_pose(v0), v)[3:])
+        in_frame.append(torch.stack([compose_poses(inverse_pose(dm.frames[p]), v)[3:]
+                                     for p in range(1, dm.frames.shape[0]) if p != i_obj]))
+    Q = torch.stack(in_frame)  # (N, P', 4)
+    best = min(_spread(Q[:, p]) for p in range(Q.shape[1]))
+    return best < CARRY_ROTATION_MAX_SPREAD_RAD and best < _spread(torch.stack(turn))
+
+
+def regrasps_after_release(demos: Sequence[SkillDemo]) -> bool:
+    """Whether every demo closes the gripper (> 0.5) again after its first release (gripper < 0.5)."""
+    for dm in demos:
+        g = dm.observations[:, 7]
+        r = _release_index(g)
+        if not bool((g[r:] > 0.5).any()):
+            return False
+    return True
+
+
+def release_ramp(
+    gripper: torch.Tensor, ramp_steps: int = RELEASE_RAMP_STEPS, delay: int = RELEASE_RAMP_DELAY_STEPS
+) -> torch.Tensor:
+    """(T,) weight of the grasp offset per step: 1 until ``delay`` steps after the first release (gripper
+    < 0.5), then falling linearly to 0 over ``ramp_steps`` steps and 0 after (all ones if it never opens, or
+    with ``ramp_steps`` 0: no ramp)."""
+    T = gripper.shape[0]
+    open_ = torch.nonzero(gripper < 0.5)
+    w = torch.ones(T, dtype=torch.float64)
+    if len(open_) and ramp_steps > 0:
+        k = torch.arange(T, dtype=torch.float64) - float(open_[0]) - float(delay)
+        w = (1.0 - k / max(int(ramp_steps), 1)).clamp(0.0, 1.0)
+    return w
+
+
+def ramped_offsets(g: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """(T, 7) the grasp offset ``g`` (7,) scaled towards the identity by ``weights`` (T,): positions
+    ``w * p``, rotations slerped from the identity by ``w``."""
+    q = quat_canonical(g[3:])
+    ang = 2 * torch.acos(q[0].clamp(-1.0, 1.0))
+    axis = q[1:] / q[1:].norm().clamp_min(1e-12)
+    a = weights[:, None] * ang
+    qs = torch.cat([torch.cos(a / 2), torch.sin(a / 2) * axis], -1)
+    return torch.cat([weights[:, None] * g[:3], qs], -1)
+
+
+def carried_point_demo(
+    demo: SkillDemo, spec: SkillSpec, obj: str, rotation: bool = True, ramp_steps: int = RELEASE_RAMP_STEPS
+) -> SkillDemo:
     """``demo`` with the hand pose replaced by the pose of the point rigidly attached to the hand where
     the held ``obj`` is at the start: ``v_t = ee_t * g``, ``g = ee_0^-1 * obj_0`` (the grasp).
 
@@ -166,12 +254,15 @@ def carried_point_demo(demo: SkillDemo, spec: SkillSpec, obj: str, rotation: boo
     frame in every demo, the hand there only up to the grasp, which differs by millimetres to
     centimetres between picks; no frame of a TP-HSMM moves with the grasp, so a model of the hand pose
     reproduces the demos' grasps, not the present one. ``v`` is exactly the held object until the
-    release and a fixed rigid transform of the hand always, so ``ee_t = v_t * g^-1`` is recovered
-    exactly at retrieval (:meth:`SkillLibrary.retrieve`).
+    release; after it (``ramp_steps`` > 0) ``g`` shrinks to the identity over ``ramp_steps``
+    (:func:`release_ramp`), so the point is the hand again when it comes back to the object where it lies
+    (a regrasp: only in skills that do one, :func:`regrasps_after_release`). ``v`` is a known rigid
+    transform ``g_t`` of the hand always, so ``ee_t = v_t * g_t^-1`` is recovered exactly at retrieval
+    (:meth:`SkillLibrary.retrieve`, the ramp at the reference's release).
     """
     g = grasp_offset(demo.frames, spec, obj, rotation)
     obs = demo.observations.clone()
-    obs[:, :7] = compose_poses(obs[:, :7], g.expand(obs.shape[0], 7))
+    obs[:, :7] = compose_poses(obs[:, :7], ramped_offsets(g, release_ramp(obs[:, 7], ramp_steps)))
     return dataclasses.replace(demo, observations=obs)
 
 
@@ -186,6 +277,8 @@ class SkillLibrary:
             (:func:`carried_point_demo`), None or missing: the hand pose.
         carry_rotation: skill name -> whether that carried point has the object's orientation (else the
             hand's); default False.
+        release_ramp_steps: skill name -> the carried point's release ramp its model was fitted with
+            (:func:`release_ramp`); 0 or missing: none (also for libraries saved before it existed).
     """
 
     def __init__(
@@ -195,6 +288,7 @@ class SkillLibrary:
         retrieval: Mapping[str, Any] | None = None,
         held_objects: Mapping[str, str | None] | None = None,
         carry_rotation: Mapping[str, bool] | None = None,
+        release_ramp_steps: Mapping[str, int] | None = None,
     ) -> None:
         missing = sorted(set(specs) - set(models))
         if missing:
@@ -204,6 +298,7 @@ class SkillLibrary:
         self.retrieval = {**DEFAULT_RETRIEVAL, **(retrieval or {})}
         self.held_objects = {k: (held_objects or {}).get(k) for k in specs}
         self.carry_rotation = {k: bool((carry_rotation or {}).get(k, False)) for k in specs}
+        self.release_ramp_steps = {k: int((release_ramp_steps or {}).get(k, 0)) for k in specs}
         for k, obj in self.held_objects.items():
             if obj is not None and obj not in self.specs[k].objects:
                 raise GtnInputError(f"held_objects: {obj!r} is not an object of skill {k!r} {self.specs[k].objects}")
@@ -230,20 +325,26 @@ class SkillLibrary:
         Raises:
             GtnInputError: a skill without demonstrations, or a branch with too few (names both).
         """
-        models, times, held, carry_rot = {}, {}, {}, {}
+        models, times, held, carry_rot, ramp = {}, {}, {}, {}, {}
         for name, spec in specs.items():
             demos = skill_demos_from_recordings(recordings, spec)
             if not demos:
                 raise GtnInputError(f"SkillLibrary.fit: skill {name!r} has no demonstrations")
             held[name] = held_object_of(demos, spec) if MODEL_HELD_OBJECT else None
-            carry_rot[name] = False
+            carry_rot[name], ramp[name] = False, 0
             if held[name] is not None:
-                # the skill turns the object into one orientation: it is released alike, and more alike
-                # than it was held at the start (two demos may start alike by chance: a drop at any yaw)
-                spread = release_orientation_spread(demos, spec, held[name])
-                spread0 = release_orientation_spread(demos, spec, held[name], at_start=True)
-                carry_rot[name] = spread < CARRY_ROTATION_MAX_SPREAD_RAD and spread < 0.5 * spread0
-                demos = [carried_point_demo(dm, spec, held[name], carry_rot[name]) for dm in demos]
+                # the skill turns the object into one orientation (CARRY_ROTATION_RULE)
+                if CARRY_ROTATION_RULE == "frames":
+                    carry_rot[name] = carry_rotation_of(demos, spec, held[name])
+                elif CARRY_ROTATION_RULE == "spread":
+                    spread = release_orientation_spread(demos, spec, held[name])
+                    spread0 = release_orientation_spread(demos, spec, held[name], at_start=True)
+                    carry_rot[name] = spread < CARRY_ROTATION_MAX_SPREAD_RAD and spread < 0.5 * spread0
+                else:
+                    raise GtnInputError(f"CARRY_ROTATION_RULE {CARRY_ROTATION_RULE!r}: 'frames' or 'spread'")
+                # the carried point turns back into the hand after the release only for a regrasp
+                ramp[name] = RELEASE_RAMP_STEPS if regrasps_after_release(demos) else 0
+                demos = [carried_point_demo(dm, spec, held[name], carry_rot[name], ramp[name]) for dm in demos]
             t0 = time.perf_counter()
             lever = frame_lever_arms(demos)
             # frame 0: lever arm on positions, a variance floor on orientations (see the constants)
@@ -254,7 +355,7 @@ class SkillLibrary:
                 extra["frame_reg"] = freg
             models[name] = (fitter or TPHSMM.fit)(demos, spec, **{**extra, **fit_kwargs})
             times[name] = time.perf_counter() - t0
-        library = cls(specs, models, retrieval, held, carry_rot)
+        library = cls(specs, models, retrieval, held, carry_rot, ramp)
         library.fit_times_s = times
         return library
 
@@ -280,7 +381,8 @@ class SkillLibrary:
         start[:7] = compose_poses(frames[0], g)
         r = retrieve(model, branch, frames, start, **self.retrieval)
         ref = r.reference
-        poses = compose_poses(ref.poses, inverse_pose(g).expand_as(ref.poses))
+        gt = ramped_offsets(g, release_ramp(ref.gripper.to(torch.float64), self.release_ramp_steps[skill]))
+        poses = compose_poses(ref.poses, inverse_pose(gt))
         return dataclasses.replace(r, reference=ReferenceTrajectory(ref.times, poses, ref.gripper))
 
     def reference(self, skill: str, branch: str, state: State, goal: State | None = None) -> ReferenceTrajectory:
@@ -309,6 +411,7 @@ class SkillLibrary:
             "retrieval": self.retrieval,
             "held_objects": self.held_objects,
             "carry_rotation": self.carry_rotation,
+            "release_ramp_steps": self.release_ramp_steps,
         }
         tmp = directory / "library.json.tmp"
         tmp.write_text(json.dumps(meta, indent=2))
@@ -335,5 +438,6 @@ class SkillLibrary:
         # each model file must carry the very spec library.json names (same branches, frames, order)
         models = {n: TPHSMM.load(directory / f"{n}.safetensors", expect_spec=specs[n]) for n in specs}
         return cls(
-            specs, models, meta.get("retrieval", {}), meta.get("held_objects", {}), meta.get("carry_rotation", {})
+            specs, models, meta.get("retrieval", {}), meta.get("held_objects", {}), meta.get("carry_rotation", {}),
+            meta.get("release_ramp_steps", {}),
         )

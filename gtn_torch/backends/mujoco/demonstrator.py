@@ -31,12 +31,21 @@ from gtn_torch.errors import GtnInputError
 from gtn_torch.state import State
 
 #: Bumped whenever the scripted demonstrations change (cached demo files carry it in their name).
-DEMONSTRATOR_VERSION = 4
+DEMONSTRATOR_VERSION = 5
 
 #: A further demo of a (skill, branch) is recorded only where each of the skill's goal frames (the task's
 #: goal poses of its ``goal_objects``) differs by at least this much (m) along each horizontal axis from
 #: that frame in every demo so far.
 GOAL_FRAME_MIN_SPREAD_M = 0.03
+
+#: ... and only where the skill's object's horizontal offset to each of its other objects (fixtures, e.g.
+#: box vs source_bin) differs by at least this much (m, Euclidean) from that offset in every demo so far
+#: (:func:`_new_start_situation`) ...
+START_OFFSET_MIN_SPREAD_M = 0.03
+#: ... unless that many occasions of the pair were turned down by it since its last demo (a corner
+#: leaves the box little room to vary: the pair must not starve).
+START_OFFSET_MAX_REJECTS = 8
+
 
 def _generic(backend: Backend):
     """The MujocoBackend inside a CellBackend (or the backend itself)."""
@@ -208,6 +217,7 @@ def generate_demonstrations(
     for s, b in wanted:
         app.check_skill(s, b)
     goal_frames: dict[tuple[str, str], list[np.ndarray]] = {pair: [] for pair in wanted}
+    starts = _StartSituations()
     need = {pair: demos_per_branch for pair in wanted}
     got: dict[tuple[str, str], list[Demonstration]] = {pair: [] for pair in wanted}
     be = backend if backend is not None else app.make_backend()
@@ -228,14 +238,15 @@ def generate_demonstrations(
     task = bar.add_task(f"recording {app.name} demos", total=sum(need.values()))
     with bar:
         _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_variation, need, got, goal_frames,
-                lambda: bar.advance(task))
+                lambda: bar.advance(task), starts)
     stats.wall_s = time.perf_counter() - t0
     return [d for pair in wanted for d in got[pair]]
 
 
 def _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_variation, need, got, goal_frames,
-            on_demo) -> None:
+            on_demo, starts: _StartSituations | None = None) -> None:
     """The recording loop of :func:`generate_demonstrations`; ``on_demo()`` after each kept demo."""
+    starts = starts if starts is not None else _StartSituations()
     for i in range(max_instances):
         if all(v <= 0 for v in need.values()):
             break
@@ -250,7 +261,8 @@ def _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_varia
             if decision is None:
                 stats.tasks_solved += 1
                 break
-            record = need.get(decision, 0) > 0 and _new_goal_situation(app, decision, inst.goal, goal_frames)
+            record = (need.get(decision, 0) > 0 and _new_goal_situation(app, decision, inst.goal, goal_frames)
+                      and starts.new(app, decision, state))
             if record and start_variation is not None:
                 moved = be.execute(start_variation.reference(state, np.random.default_rng([seed, i, n, 1])))
                 if moved.aborted:
@@ -289,6 +301,7 @@ def _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_varia
                 )
                 need[decision] -= 1
                 goal_frames[decision].append(_goal_positions(app, decision[0], inst.goal))
+                starts.add(app, decision, state)
                 on_demo()
             state = after
 
@@ -317,6 +330,49 @@ def _new_goal_situation(
     if g.shape[0] == 0:
         return True
     return all(np.abs(g - prev)[:, :2].min() >= GOAL_FRAME_MIN_SPREAD_M for prev in seen[pair])
+
+
+def _start_offsets(app: Application, skill: str, state: State) -> np.ndarray:
+    """(K, 2) horizontal offsets of the skill's other objects from its object (its first one) in ``state``,
+    e.g. source_bin - box for pick_bin; (0, 2) for a skill of one object."""
+    objs = app.skills[skill].objects
+    xy = np.array([state.object_pose(o).numpy()[:2] for o in objs], dtype=np.float64).reshape(len(objs), 2)
+    return xy[1:] - xy[:1]
+
+
+class _StartSituations:
+    """The start rule of :func:`generate_demonstrations`, the start-state twin of :func:`_new_goal_situation`.
+
+    Two demos with the object at nearly the same place on its fixture (e.g. both boxes 6 mm apart in the
+    bin) give a TP-HSMM no way to tell the object's frame from the fixture's: both are equally confident,
+    and for an object elsewhere on the fixture the reproduction lands between them (a 4.4 cm miss of the
+    grasp). So a further demo of a pair is recorded only where the skill's object's horizontal offset to
+    each of its other objects (:func:`_start_offsets`) differs by at least START_OFFSET_MIN_SPREAD_M
+    (Euclidean) from that offset in every earlier demo of the pair; after START_OFFSET_MAX_REJECTS
+    occasions turned down since the pair's last demo the next one is taken anyway (a branch never
+    starves). Skills of one object are unaffected.
+    """
+
+    def __init__(self) -> None:
+        self.seen: dict[tuple[str, str], list[np.ndarray]] = {}
+        self.rejected: dict[tuple[str, str], int] = {}
+
+    def new(self, app: Application, pair: tuple[str, str], state: State) -> bool:
+        """Whether a demo of ``pair`` from ``state`` is a new start situation (counts a turned-down one)."""
+        seen = self.seen.get(pair)
+        if not seen or self.rejected.get(pair, 0) >= START_OFFSET_MAX_REJECTS:
+            return True
+        d = _start_offsets(app, pair[0], state)
+        if d.shape[0] == 0 or all(np.linalg.norm(d - prev, axis=-1).min() >= START_OFFSET_MIN_SPREAD_M
+                                  for prev in seen):
+            return True
+        self.rejected[pair] = self.rejected.get(pair, 0) + 1
+        return False
+
+    def add(self, app: Application, pair: tuple[str, str], state: State) -> None:
+        """A demo of ``pair`` from ``state`` was recorded."""
+        self.seen.setdefault(pair, []).append(_start_offsets(app, pair[0], state))
+        self.rejected[pair] = 0
 
 
 def states_tensor(states: list[State]) -> torch.Tensor:

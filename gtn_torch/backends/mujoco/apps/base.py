@@ -277,7 +277,8 @@ class CellBackend(Backend):
 
     def _fixture_snapshot(self) -> dict[str, np.ndarray]:
         m = self.inner.model
-        return {n: np.concatenate([m.body_pos[b], m.body_quat[b]]) for n in self.fixtures for b in [self._fixture_body(n)]}
+        bodies = {n: self._fixture_body(n) for n in self.fixtures}
+        return {n: np.concatenate([m.body_pos[b], m.body_quat[b]]) for n, b in bodies.items()}
 
     def _augment(self, state: State) -> State:
         objects = dict(state.objects)
