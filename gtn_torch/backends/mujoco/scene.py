@@ -57,7 +57,11 @@ FLOOR_ASSETS_XML = """
     width="256" height="256"/>
 <material name="floor_mat" texture="grid" texrepeat="8 8" reflectance="0.05"/>
 """
-FLOOR_XML = '<geom name="floor" type="plane" size="3 3 0.05" material="floor_mat"/>'
+# the floor, and a camera looking from the front (+x) over the work area down at the robot
+FLOOR_XML = (
+    '<geom name="floor" type="plane" size="3 3 0.05" material="floor_mat"/>'
+    '<camera name="front" pos="1.45 0 1.25" xyaxes="0 1 0 -1 0 0.85" fovy="45"/>'
+)
 
 
 def suction_weld_name(obj: str) -> str:
