@@ -1,6 +1,7 @@
 """Skills learned from a few scripted demonstrations, executed physically in MuJoCo."""
 
 import collections
+import math
 import dataclasses
 
 import pytest
@@ -93,6 +94,25 @@ def test_symmetric_frames_are_canonical():
         c = canonical_symmetric_pose(poses, group)
         assert torch.allclose(c, c[:1].expand_as(c), atol=1e-9)
         assert torch.allclose(c[0, 3:].abs(), q.abs(), atol=1e-9)  # the pose nearest the world axes
+
+
+def test_square_prism_frames_ignore_which_end_is_which():
+    """All 8 orientations of a lying square prism (axis near +-y, any turn about it) and of a standing one
+    give one frame; the lying one's canonical axis points to +y, the standing one's up."""
+    from scipy.spatial.transform import Rotation
+
+    from gtn_torch.geometry.symmetry import canonical_symmetric_pose, symmetry_rotations
+
+    G = Rotation.from_matrix(symmetry_rotations("square_prism").numpy())
+    assert len(G) == 8 and len(set(map(tuple, G.as_matrix().round(6).reshape(8, 9)))) == 8
+    lying = Rotation.from_euler("z", 0.4) * Rotation.from_euler("x", -math.pi / 2 + 0.05)  # axis toward +y
+    standing = Rotation.from_euler("xyz", [0.05, -0.03, 0.6])
+    for r, axis in ((lying, 1), (standing, 2)):
+        qs = torch.tensor((r * G).as_quat(scalar_first=True))
+        c = canonical_symmetric_pose(torch.cat([torch.zeros(8, 3, dtype=torch.float64), qs], 1), "square_prism")
+        assert torch.allclose(c, c[:1].expand_as(c), atol=1e-9)
+        z = Rotation.from_quat(c[0, 3:].numpy(), scalar_first=True).apply([0.0, 0.0, 1.0])
+        assert z[axis] > 0.9
 
 
 class _Recording:

@@ -16,16 +16,25 @@ import torch
 from gtn_torch.errors import GtnInputError
 from gtn_torch.geometry.quaternion import matrix_to_quat, quat_canonical, quat_multiply, quat_to_matrix
 
-#: Supported groups: the 24 rotations of a cube, and the 4 quarter turns about the local z axis.
-SYMMETRY_GROUPS = ("cube", "square_z")
+#: Supported groups: the 24 rotations of a cube, the 4 quarter turns about the local z axis, and the 8
+#: rotations of a square prism (those and the half turns that swap its ends).
+SYMMETRY_GROUPS = ("cube", "square_z", "square_prism")
+#: A square prism's two ends are told apart by this world direction (its canonical z axis has a positive
+#: component along it): up for a standing prism, +y for one lying along y. Closest-to-identity cannot
+#: choose here, since a prism lying along y is as close to the identity end-for-end.
+PRISM_END_DIRECTION = (0.0, 0.9578, 0.2873)  # (0, 1, 0.3) normalised
 
 
 @functools.cache
 def symmetry_rotations(group: str) -> torch.Tensor:
     """(G, 3, 3) the proper rotations of ``group`` (computed once per group)."""
-    if group == "square_z":
+    if group in ("square_z", "square_prism"):
         c = [(1, 0), (0, 1), (-1, 0), (0, -1)]
-        return torch.tensor([[[a, -b, 0], [b, a, 0], [0, 0, 1]] for a, b in c], dtype=torch.float64)
+        quarter = torch.tensor([[[a, -b, 0], [b, a, 0], [0, 0, 1]] for a, b in c], dtype=torch.float64)
+        if group == "square_z":
+            return quarter
+        half_x = torch.diag(torch.tensor([1.0, -1.0, -1.0], dtype=torch.float64))
+        return torch.cat([quarter, quarter @ half_x])
     if group != "cube":
         raise GtnInputError(f"symmetry group: expected one of {list(SYMMETRY_GROUPS)}, got {group!r}")
     mats = []  # every signed permutation matrix with determinant +1
@@ -49,7 +58,15 @@ def canonical_symmetric_pose(pose: torch.Tensor, group: str) -> torch.Tensor:
     """(..., 7) the same positions with the canonical orientation of ``group`` (``w >= 0``).
 
     Runs on every decision (features), so the group's matrices and quaternions are cached.
+    ``square_prism``: first the end whose z axis points along :data:`PRISM_END_DIRECTION`, then the
+    ``square_z`` canonical turn about that axis.
     """
+    if group == "square_prism":
+        z = quat_to_matrix(pose[..., 3:])[..., :, 2]
+        toward = (z * torch.tensor(PRISM_END_DIRECTION, dtype=pose.dtype)).sum(-1, keepdim=True)
+        half_x = torch.tensor([0.0, 1.0, 0.0, 0.0], dtype=pose.dtype).expand_as(pose[..., 3:])
+        q = torch.where(toward < 0, quat_multiply(pose[..., 3:], half_x), pose[..., 3:])
+        return canonical_symmetric_pose(torch.cat([pose[..., :3], q], -1), "square_z")
     Gt, qG = _group_tables(group)
     R = quat_to_matrix(pose[..., 3:])  # (..., 3, 3)
     best = (R[..., None, :, :] * Gt).sum((-1, -2)).argmax(-1)  # trace(R G_i) = sum(R * G_i^T)

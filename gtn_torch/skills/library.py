@@ -74,11 +74,12 @@ DEFAULT_RETRIEVAL: dict[str, Any] = {"vel_weight": 3.0, "rotation_control_cost":
 
 def skill_frames(state: State, spec: SkillSpec, goal: State | None = None) -> torch.Tensor:
     """(P, 7) the frames of ``spec`` in ``state`` and ``goal`` (:func:`frames_from_state`), symmetric
-    objects' orientations canonicalised (:func:`canonical_symmetric_pose`)."""
+    objects' orientations canonicalised (:func:`canonical_symmetric_pose`; ``spec.frame_symmetry_of``)."""
     frames = frames_from_state(state, spec, goal)
-    if spec.object_symmetries:
+    symmetries = spec.frame_symmetry_of
+    if symmetries:
         frames = frames.clone()
-        for obj, group in spec.object_symmetries:
+        for obj, group in symmetries.items():
             i = 1 + spec.objects.index(obj)
             frames[i] = canonical_symmetric_pose(frames[i], group)
             if obj in spec.goal_objects:

@@ -29,6 +29,10 @@ class SkillSpec:
             quarter turns about the local z axis). Their frames are canonicalised (the equivalent
             orientation closest to the world axes) before learning and retrieval, so two demos of the
             same grasp see the same local frame (see ``gtn_torch.skills.library``).
+        frame_symmetries: ``(object, symmetry)`` pairs that replace ``object_symmetries`` for this skill's
+            frames only, where the skill's motion is invariant under more than the object is: a pick
+            grasps a square cap across its sides whichever end its opening is (``"square_prism"``),
+            while the features (and other skills) keep telling the ends apart.
     """
 
     name: str
@@ -37,6 +41,7 @@ class SkillSpec:
     components_per_branch: int = 6
     object_symmetries: tuple[tuple[str, str], ...] = ()
     goal_objects: tuple[str, ...] = ()
+    frame_symmetries: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
         if not self.branches:
@@ -48,14 +53,21 @@ class SkillSpec:
         object.__setattr__(self, "objects", tuple(self.objects))
         object.__setattr__(self, "branches", tuple(self.branches))
         object.__setattr__(self, "goal_objects", tuple(self.goal_objects))
-        sym = tuple((str(o), str(g)) for o, g in self.object_symmetries)
-        for o, g in sym:
-            if o not in self.objects or g not in SYMMETRY_GROUPS:
-                raise GtnInputError(
-                    f"skill {self.name!r}: object_symmetries entry ({o!r}, {g!r}) needs an object of "
-                    f"{list(self.objects)} and a symmetry of {list(SYMMETRY_GROUPS)}"
-                )
-        object.__setattr__(self, "object_symmetries", sym)
+        for field in ("object_symmetries", "frame_symmetries"):
+            sym = tuple((str(o), str(g)) for o, g in getattr(self, field))
+            for o, g in sym:
+                if o not in self.objects or g not in SYMMETRY_GROUPS:
+                    raise GtnInputError(
+                        f"skill {self.name!r}: {field} entry ({o!r}, {g!r}) needs an object of "
+                        f"{list(self.objects)} and a symmetry of {list(SYMMETRY_GROUPS)}"
+                    )
+            object.__setattr__(self, field, sym)
+
+    @property
+    def frame_symmetry_of(self) -> dict[str, str]:
+        """object -> the symmetry its frame is canonicalised with in this skill (frame_symmetries over
+        object_symmetries)."""
+        return {**dict(self.object_symmetries), **dict(self.frame_symmetries)}
 
     @property
     def n_frames(self) -> int:

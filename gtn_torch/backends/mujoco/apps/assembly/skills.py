@@ -41,8 +41,11 @@ def skill_specs() -> dict[str, SkillSpec]:
     under quarter turns about its axis, so its frame is canonicalised.
     """
     cap = (("cap", "square_z"),)
+    # a grasp across the cap's sides is the same whichever end its opening is: two demos of a lying pick
+    # with the opening either way would otherwise be frames turned by 180 deg
+    prism = (("cap", "square_prism"),)
     return {
-        "pick": SkillSpec("pick", ("cap",), ("lying", "standing", "boundary"), 18, cap),
+        "pick": SkillSpec("pick", ("cap",), ("lying", "standing", "boundary"), 18, cap, frame_symmetries=prism),
         "re_orient": SkillSpec("re_orient", ("cap",), ("opening_left", "opening_right"), 21, cap),
         "translate": SkillSpec("translate", ("cap", "platform"), ("default",), 16, cap),
         "attach": SkillSpec("attach", ("cap", "peg"), ("default",), 18, cap),
