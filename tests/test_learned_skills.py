@@ -1,8 +1,8 @@
 """Skills learned from a few scripted demonstrations, executed physically in MuJoCo."""
 
 import collections
-import math
 import dataclasses
+import math
 
 import pytest
 import torch
