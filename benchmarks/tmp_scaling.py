@@ -116,11 +116,28 @@ def main() -> None:
     parser.add_argument("--seed0", type=int, default=10000, help="first problem seed (report range)")
     parser.add_argument("--gtn-sweep", type=Path, default=None, help="a Table I sweep directory (GTN's times)")
     parser.add_argument("--out", type=Path, default=None, help="folder for tmp_scaling.json / .png")
+    parser.add_argument("--tmp-json", type=Path, default=None,
+                        help="reuse TMP's measurements from this tmp_scaling.json (only GTN's times are read anew)")
+    parser.add_argument("--note", default=None, help="recorded with the results, e.g. what else ran on the machine")
+    parser.add_argument("--gtn-sweeps", type=Path, nargs="*", default=(), help="more Table I sweep directories")
     args = parser.parse_args()
     gtn = gtn_times(args.gtn_sweep)
+    for sweep in args.gtn_sweeps:
+        for cell, by_length in gtn_times(sweep).items():
+            for length, times in by_length.items():
+                gtn[cell][length].extend(times)
     result: dict = {"budget_s": args.budget, "per_length": args.per_length, "seed0": args.seed0,
                     "skills": "scripted", "cells": {}}
-    for cell in args.cells.split(","):
+    if args.tmp_json is not None:
+        result = json.loads(args.tmp_json.read_text())
+        for cell, data in result["cells"].items():
+            for length, entry in data.items():
+                times = gtn[cell].get(int(length), [])
+                entry["gtn_solution_s_median"] = statistics.median(times) if times else None
+                entry["gtn_problems"] = len(times)
+    if args.note:
+        result["note"] = args.note
+    for cell in args.cells.split(",") if args.tmp_json is None else ():
         problems = problems_by_length(cell, args.per_length, args.seed0)
         rows = tmp_times(cell, problems, args.budget)
         result["cells"][cell] = {
