@@ -218,13 +218,14 @@ def markdown_from_results(results: dict[str, Any]) -> str:
         seed_text = f"{len(seeds)} ({seeds[0]}-{seeds[-1]})" if len(seeds) > 1 else str(seeds[0])
         cells = [e["task"], e["method"].upper(), seed_text]
         for key, _, digits in METRICS:
-            metric = e["metrics"][key]
+            metric = e["metrics"].get(key, {"mean": None, "ci95": None})  # older files lack newer metrics
             cells.append(_fmt(metric["mean"], metric["ci95"], digits))
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(
         "Mean ± half-width of the 95% Student-t interval over seeds. Success, would-ask and confident-but-wrong "
-        "are measured in the autonomous test phase (no operator; held-out problems)."
+        "are measured in the autonomous test phase (no operator; held-out problems); OOD: the out-of-distribution "
+        "phase (wider fixture ranges, cases never demonstrated), autonomous too."
     )
     return "\n".join(lines)
 
