@@ -13,7 +13,7 @@ Run: ``python benchmarks/learned_skills.py [--cells assembly,bin_sorting] [--dem
 [--problems 20] [--demos-per-branch 2] [--problem-seed0 5000]
 [--carry-rotation-rule frames|spread] [--release-ramp-steps N]`` (the last two override the library's
 module constants, for ablations). The demos are cached under ``$GTN_CACHE`` (default
-``~/.cache/gtn_torch``). The LAST line is one JSON object:
+``~/.cache/gtn_torch``; the main job's cache, so its demos are shared). The LAST line is one JSON object:
 ``{"learned_skill_success": {cell: {mean, worst_seed, worst, per_seed, per_branch, tasks_solved,
 demos_per_branch, demo_seeds, problems}}, "record_s_per_demo": {...}}``.
 """
@@ -98,7 +98,7 @@ def main(argv=None) -> dict:
         fails: dict[int, list] = {}
         for ds in demo_seeds:
             t0 = time.perf_counter()
-            demos, path = prepare_demonstrations(app, os.path.join(args.cache, "demos"), args.demos_per_branch, ds)
+            demos, path = prepare_demonstrations(app, args.cache, args.demos_per_branch, ds)
             dt = time.perf_counter() - t0
             if dt > 5.0:  # recorded now (a cached load takes well under a second)
                 record_cost.setdefault(cell, []).append(dt / max(len(demos), 1))
