@@ -187,7 +187,7 @@ def plot(result: dict, path: Path) -> None:
         ax.set_xlabel("plan length (skills)")
         ax.set_ylabel("seconds per task")
         ax.set_title(cell.replace("_", " "))
-        ax.legend(fontsize=7, loc="upper left")
+        ax.legend(fontsize=7, loc="center right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -53,7 +53,9 @@ def main(argv: list[str] | None = None) -> int:
             meta = {
                 "command": "python experiments/report.py " + " ".join(sys.argv[1:] if argv is None else argv),
                 "machine": machine(),
+                # one commit per sweep directory (sweeps may run from different checkouts)
                 "code_commit": code_commit(args.sweep_dirs[0]),
+                "code_commits": {str(d): code_commit(d) for d in args.sweep_dirs},
             }
             if args.wall_s is not None:
                 meta["grid_wall_s"] = args.wall_s
