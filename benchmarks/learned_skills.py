@@ -73,11 +73,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--problem-seed0", type=int, default=5000)
     ap.add_argument("--carry-rotation-rule", default=None, help="library.CARRY_ROTATION_RULE (frames|spread)")
     ap.add_argument("--release-ramp-steps", type=int, default=None, help="library.RELEASE_RAMP_STEPS (0: none)")
+    ap.add_argument("--speed-limit-margin", type=float, default=None,
+                    help="library.SPEED_LIMIT_MARGIN (0: no retiming of references)")
     ap.add_argument("--cache", default=os.environ.get("GTN_CACHE", os.path.expanduser("~/.cache/gtn_torch")))
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     import gtn_torch.skills.library as library
 
+    if args.speed_limit_margin is not None:
+        library.SPEED_LIMIT_MARGIN = args.speed_limit_margin or None
     if args.carry_rotation_rule is not None:
         library.CARRY_ROTATION_RULE = args.carry_rotation_rule
     if args.release_ramp_steps is not None:
@@ -129,6 +133,7 @@ def main(argv=None) -> dict:
             "problems": len(problems),
             "carry_rotation_rule": library.CARRY_ROTATION_RULE,
             "release_ramp_steps": library.RELEASE_RAMP_STEPS,
+            "speed_limit_margin": library.SPEED_LIMIT_MARGIN,
         }
         table = Table(title=f"{cell}: learned-skill success, expert decisions ({len(problems)} problems per demo seed)")
         table.add_column("skill/branch")

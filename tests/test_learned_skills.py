@@ -328,3 +328,47 @@ def test_further_demos_need_a_new_start_offset_to_the_fixture():
     assert starts.new(app, pair, state((0.5, 0.0)))
     starts.add(app, pair, state((0.5, 0.0)))
     assert not starts.new(app, pair, state((0.5, 0.0)))
+
+
+def test_limit_speed_retimes_only_what_is_too_fast():
+    """A reference within the limits is returned as it is; one with a jump keeps its poses and gripper and
+    gets times under which no segment (brute force, numpy) is faster than the limits."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from gtn_torch.skills.library import limit_speed
+    from gtn_torch.trajectory import ReferenceTrajectory
+
+    t = torch.linspace(0.0, 2.0, 51, dtype=torch.float64)
+    pos = torch.stack([0.1 * t, torch.zeros_like(t), 0.3 + 0.0 * t], 1)
+    quat = torch.tensor(Rotation.from_euler("z", 0.2 * t.numpy()[:, None]).as_quat(scalar_first=True))
+    slow = ReferenceTrajectory(t, torch.cat([pos, quat], 1), torch.zeros(51, dtype=torch.float64))
+    assert limit_speed(slow, 0.5, 1.0) is slow
+    jump = pos.clone()
+    jump[25:, 2] -= 0.15  # 15 cm in one 40 ms step: 3.75 m/s
+    fast = ReferenceTrajectory(t, torch.cat([jump, quat], 1), slow.gripper)
+    out = limit_speed(fast, 0.5, 1.0)
+    assert torch.equal(out.poses, fast.poses) and torch.equal(out.gripper, fast.gripper)
+    dt = np.diff(out.times.numpy())
+    assert (dt > 0).all()
+    speed = np.linalg.norm(np.diff(jump.numpy(), axis=0), axis=1) / dt
+    assert speed.max() <= 0.5 + 1e-9 and out.times[-1] > t[-1] + 0.25
+
+
+def test_demo_peak_speeds_match_finite_differences():
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    from gtn_torch.skills.demos import SkillDemo
+    from gtn_torch.skills.library import demo_peak_speeds
+
+    rng = np.random.default_rng(0)
+    p = np.cumsum(rng.normal(0, 0.01, (30, 3)), 0)
+    r = Rotation.from_rotvec(np.cumsum(rng.normal(0, 0.02, (30, 3)), 0))
+    obs = torch.tensor(np.concatenate([p, r.as_quat(scalar_first=True), np.zeros((30, 1))], 1))
+    frames = torch.tensor([[0.0, 0, 0, 1, 0, 0, 0]] * 2, dtype=torch.float64)
+    demo = SkillDemo(observations=obs, frames=frames, branch="default", dt=0.04)
+    v, w = demo_peak_speeds([demo])
+    assert v == pytest.approx((np.linalg.norm(np.diff(p, axis=0), axis=1) / 0.04).max())
+    steps = (r[1:] * r[:-1].inv()).magnitude()
+    assert w == pytest.approx((steps / 0.04).max(), rel=1e-6)

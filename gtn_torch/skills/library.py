@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -67,6 +68,10 @@ CARRY_ROTATION_RULE = "frames"
 RELEASE_RAMP_STEPS = 10
 # ... starting this many steps after the release (the release itself stays the object's pose, precise)
 RELEASE_RAMP_DELAY_STEPS = 5
+# A retrieved hand reference is never faster than the skill's demonstrations went, by this margin: where it
+# would be (a quick jump where two HSMM components' frames disagree) it is retimed (limit_speed), so the
+# arm follows the same path slower instead of tripping the joint-speed guard. None: no limit.
+SPEED_LIMIT_MARGIN: float | None = 1.25
 # Retrieval: a damped LQR (references at the demos' speeds, not faster ones that trip the joint-speed
 # guard) with orientation moves dearer than positions.
 DEFAULT_RETRIEVAL: dict[str, Any] = {"vel_weight": 3.0, "rotation_control_cost": 1e-4}
@@ -267,6 +272,37 @@ def carried_point_demo(
     return dataclasses.replace(demo, observations=obs)
 
 
+def demo_peak_speeds(demos: Sequence[SkillDemo]) -> tuple[float, float]:
+    """The largest linear (m/s) and angular (rad/s) hand speed between samples over ``demos``."""
+    v_max = w_max = 0.0
+    for dm in demos:
+        p = dm.observations[:, :7]
+        if p.shape[0] < 2:
+            continue
+        v = (p[1:, :3] - p[:-1, :3]).norm(dim=-1) / dm.dt
+        dots = (p[1:, 3:] * p[:-1, 3:]).sum(-1).abs().clamp(max=1.0)
+        w = 2 * torch.acos(dots) / dm.dt
+        v_max, w_max = max(v_max, float(v.max())), max(w_max, float(w.max()))
+    return v_max, w_max
+
+
+def limit_speed(ref: ReferenceTrajectory, v_max: float, w_max: float) -> ReferenceTrajectory:
+    """``ref`` retimed so that no segment is faster than ``v_max`` (m/s) or ``w_max`` (rad/s): each
+    segment's duration becomes the largest of its own and those the limits need; poses and gripper stay.
+    A reference within the limits is returned unchanged."""
+    p = ref.poses
+    if p.shape[0] < 2:
+        return ref
+    dt = ref.times[1:] - ref.times[:-1]
+    dist = (p[1:, :3] - p[:-1, :3]).norm(dim=-1)
+    angle = 2 * torch.acos((p[1:, 3:] * p[:-1, 3:]).sum(-1).abs().clamp(max=1.0))
+    need = torch.maximum(dist / v_max, angle / w_max)
+    if bool((need <= dt).all()):
+        return ref
+    times = torch.cat([ref.times[:1], ref.times[0] + torch.cumsum(torch.maximum(dt, need), 0)])
+    return ReferenceTrajectory(times, p, ref.gripper)
+
+
 class SkillLibrary:
     """Learned skill models by name.
 
@@ -280,6 +316,8 @@ class SkillLibrary:
             hand's); default False.
         release_ramp_steps: skill name -> the carried point's release ramp its model was fitted with
             (:func:`release_ramp`); 0 or missing: none (also for libraries saved before it existed).
+        speed_limits: skill name -> ``(m/s, rad/s)`` its hand references are retimed to stay within
+            (:func:`limit_speed`); missing: no limit.
     """
 
     def __init__(
@@ -290,6 +328,7 @@ class SkillLibrary:
         held_objects: Mapping[str, str | None] | None = None,
         carry_rotation: Mapping[str, bool] | None = None,
         release_ramp_steps: Mapping[str, int] | None = None,
+        speed_limits: Mapping[str, Sequence[float]] | None = None,
     ) -> None:
         missing = sorted(set(specs) - set(models))
         if missing:
@@ -300,6 +339,13 @@ class SkillLibrary:
         self.held_objects = {k: (held_objects or {}).get(k) for k in specs}
         self.carry_rotation = {k: bool((carry_rotation or {}).get(k, False)) for k in specs}
         self.release_ramp_steps = {k: int((release_ramp_steps or {}).get(k, 0)) for k in specs}
+        self.speed_limits: dict[str, tuple[float, float]] = {}
+        for k, lim in (speed_limits or {}).items():
+            if k in specs:
+                v, w = (float(x) for x in lim)
+                if not (v > 0 and w > 0 and math.isfinite(v) and math.isfinite(w)):
+                    raise GtnInputError(f"speed_limits[{k!r}]: expected two finite speeds > 0, got {lim!r}")
+                self.speed_limits[k] = (v, w)
         for k, obj in self.held_objects.items():
             if obj is not None and obj not in self.specs[k].objects:
                 raise GtnInputError(f"held_objects: {obj!r} is not an object of skill {k!r} {self.specs[k].objects}")
@@ -326,11 +372,15 @@ class SkillLibrary:
         Raises:
             GtnInputError: a skill without demonstrations, or a branch with too few (names both).
         """
-        models, times, held, carry_rot, ramp = {}, {}, {}, {}, {}
+        models, times, held, carry_rot, ramp, limits = {}, {}, {}, {}, {}, {}
         for name, spec in specs.items():
             demos = skill_demos_from_recordings(recordings, spec)
             if not demos:
                 raise GtnInputError(f"SkillLibrary.fit: skill {name!r} has no demonstrations")
+            if SPEED_LIMIT_MARGIN is not None:
+                v, w = demo_peak_speeds(demos)
+                if v > 0 and w > 0:
+                    limits[name] = (SPEED_LIMIT_MARGIN * v, SPEED_LIMIT_MARGIN * w)
             held[name] = held_object_of(demos, spec) if MODEL_HELD_OBJECT else None
             carry_rot[name], ramp[name] = False, 0
             if held[name] is not None:
@@ -356,7 +406,7 @@ class SkillLibrary:
                 extra["frame_reg"] = freg
             models[name] = (fitter or TPHSMM.fit)(demos, spec, **{**extra, **fit_kwargs})
             times[name] = time.perf_counter() - t0
-        library = cls(specs, models, retrieval, held, carry_rot, ramp)
+        library = cls(specs, models, retrieval, held, carry_rot, ramp, limits)
         library.fit_times_s = times
         return library
 
@@ -376,7 +426,7 @@ class SkillLibrary:
         start = state.robot_vector()
         obj = self.held_objects.get(skill)
         if obj is None:
-            return retrieve(model, branch, frames, start, **self.retrieval)
+            return self._within_speed_limits(skill, retrieve(model, branch, frames, start, **self.retrieval))
         # the model describes the carried point v = ee * g (see carried_point_demo); g from this state
         g = grasp_offset(frames, spec, obj, self.carry_rotation[skill])
         start[:7] = compose_poses(frames[0], g)
@@ -384,7 +434,15 @@ class SkillLibrary:
         ref = r.reference
         gt = ramped_offsets(g, release_ramp(ref.gripper.to(torch.float64), self.release_ramp_steps[skill]))
         poses = compose_poses(ref.poses, inverse_pose(gt))
-        return dataclasses.replace(r, reference=ReferenceTrajectory(ref.times, poses, ref.gripper))
+        return self._within_speed_limits(
+            skill, dataclasses.replace(r, reference=ReferenceTrajectory(ref.times, poses, ref.gripper))
+        )
+
+    def _within_speed_limits(self, skill: str, r: Retrieval) -> Retrieval:
+        """``r`` with its hand reference retimed to the skill's speed limits (if it has any)."""
+        if skill not in self.speed_limits or r.reference is None:
+            return r
+        return dataclasses.replace(r, reference=limit_speed(r.reference, *self.speed_limits[skill]))
 
     def reference(self, skill: str, branch: str, state: State, goal: State | None = None) -> ReferenceTrajectory:
         return self.retrieve(skill, branch, state, goal).reference
@@ -413,6 +471,7 @@ class SkillLibrary:
             "held_objects": self.held_objects,
             "carry_rotation": self.carry_rotation,
             "release_ramp_steps": self.release_ramp_steps,
+            "speed_limits": {k: list(v) for k, v in self.speed_limits.items()},
         }
         tmp = directory / "library.json.tmp"
         tmp.write_text(json.dumps(meta, indent=2))
@@ -440,5 +499,5 @@ class SkillLibrary:
         models = {n: TPHSMM.load(directory / f"{n}.safetensors", expect_spec=specs[n]) for n in specs}
         return cls(
             specs, models, meta.get("retrieval", {}), meta.get("held_objects", {}), meta.get("carry_rotation", {}),
-            meta.get("release_ramp_steps", {}),
+            meta.get("release_ramp_steps", {}), meta.get("speed_limits", {}),
         )
