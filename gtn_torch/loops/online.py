@@ -282,27 +282,11 @@ class OnlineLearningLoop:
                 )
             self._draw_network(cfg.n_train)
             self._set_mode(test=True)
-            self._phase("test", cfg.n_test)
-            bar = progress.add_task(f"test ({cfg.test_mode})", total=cfg.n_test, completed=len(test), info="")
-            for index in range(len(test), cfg.n_test):
-                result, seconds = self._run_one(self.sample_instance(cfg.test_seed + index), index)
-                test.append(result)
-                solution_s.append(seconds)
-                self._append_record("test", result, seconds)
-                log_episode(self.writer, result, "test", index, bounds=self.bounds)
-                progress.update(bar, advance=1, info=f"ok={result.success}")
+            self._held_out_phase(progress, "test", "test", cfg.n_test, cfg.test_seed, self.sample_instance, test,
+                                 solution_s)
             if cfg.n_ood:
-                self._phase("ood", cfg.n_ood)
-                bar = progress.add_task(
-                    f"out-of-distribution ({cfg.test_mode})", total=cfg.n_ood, completed=len(ood), info=""
-                )
-                for index in range(len(ood), cfg.n_ood):
-                    result, seconds = self._run_one(self.sample_ood_instance(cfg.ood_seed + index), index)
-                    ood.append(result)
-                    ood_solution_s.append(seconds)
-                    self._append_record("ood", result, seconds)
-                    log_episode(self.writer, result, "ood", index, bounds=self.bounds)
-                    progress.update(bar, advance=1, info=f"ok={result.success}")
+                self._held_out_phase(progress, "ood", "out-of-distribution", cfg.n_ood, cfg.ood_seed,
+                                     self.sample_ood_instance, ood, ood_solution_s)
             self._set_mode(test=False)
         summary = self.summarise(train, test, solution_s, time.perf_counter() - t0)
         if ood:
@@ -320,6 +304,29 @@ class OnlineLearningLoop:
             logger.log_hyperparams(hparams_from_config(self.hparams), metrics=final_metrics(summary))
             logger.finalize("success")
         return LoopResult(train=train, test=test, summary=summary, logdir=self.logdir, ood=ood)
+
+    def _held_out_phase(
+        self,
+        progress: Progress,
+        phase: str,
+        label: str,
+        n: int,
+        seed0: int,
+        sample: Callable[[int], TaskInstance],
+        results: list[EpisodeResult],
+        solution_s: list[float],
+    ) -> None:
+        """Run the frozen ``phase`` ("test" or "ood") up to ``n`` problems from seed ``seed0``, appending to
+        ``results`` / ``solution_s`` (which hold what finished before a resume)."""
+        self._phase(phase, n)
+        bar = progress.add_task(f"{label} ({self.config.test_mode})", total=n, completed=len(results), info="")
+        for index in range(len(results), n):
+            result, seconds = self._run_one(sample(seed0 + index), index)
+            results.append(result)
+            solution_s.append(seconds)
+            self._append_record(phase, result, seconds)
+            log_episode(self.writer, result, phase, index, bounds=self.bounds)
+            progress.update(bar, advance=1, info=f"ok={result.success}")
 
     # --------------------------------------------------------------------------------- summary
     def _journal_inputs(self) -> dict[int, tuple[int, int]] | None:
