@@ -1,16 +1,18 @@
 """Skills learned from a few scripted demonstrations, executed physically in MuJoCo."""
 
-import collections
 import dataclasses
 import math
+import sys
+from pathlib import Path
 
 import pytest
 import torch
 
-from gtn_torch.backends.application import TaskFailedError
 from gtn_torch.backends.mujoco.apps import make_application
 from gtn_torch.backends.mujoco.demonstrator import generate_demonstrations
 from gtn_torch.skills.library import SkillLibrary
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 
 def _first_instance_with(app, pair, seeds):
@@ -37,30 +39,6 @@ def test_learned_wall_pick_lifts_the_box():
     assert app.skill_effect_reached(*pair, state, out.final_state)
 
 
-def _run_tasks(app, lib, seeds):
-    backend = app.make_backend()
-    ok, total, solved = collections.Counter(), collections.Counter(), 0
-    for seed in seeds:
-        inst = app.sample_instance(seed)
-        state = backend.reset(inst)
-        for _ in range(12):
-            try:
-                d = app.expert_decision(state, inst.goal)
-            except TaskFailedError:  # a learned skill left the scene unrecoverable
-                break
-            if d is None:
-                break
-            out = backend.execute(lib.reference(*d, state, inst.goal))
-            good = app.skill_effect_reached(*d, state, out.final_state)
-            total[d] += 1
-            ok[d] += good
-            state = out.final_state
-            if not good:
-                break
-        solved += app.is_solved(state, inst.goal)
-    return ok, total, solved
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["bin_sorting", "assembly"])
 def test_learned_skills_reach_their_effects(name):
@@ -68,7 +46,9 @@ def test_learned_skills_reach_their_effects(name):
     torch.set_num_threads(1)
     app = make_application(name)
     lib = SkillLibrary.fit(app.skills, generate_demonstrations(app, seed=0))
-    ok, total, solved = _run_tasks(app, lib, range(1000, 1040))
+    from learned_skills import run_problems  # benchmarks/: the same rollout the benchmark measures
+
+    ok, total, solved = run_problems(app, lib, range(1000, 1040))
     rates = {k: ok[k] / total[k] for k in total}
     counts = {f"{s}/{b}": f"{ok[(s, b)]}/{total[(s, b)]}" for s, b in sorted(total)}
     print(name, "tasks solved", solved, "/ 40;", counts)
