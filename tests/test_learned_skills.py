@@ -95,6 +95,25 @@ def test_square_prism_frames_ignore_which_end_is_which():
         assert z[axis] > 0.9
 
 
+def test_square_frames_of_a_lying_prism_turn_continuously_with_its_heading():
+    """A lying prism turned about the vertical from -75 to 75 deg off +y: its canonical frame turns with
+    it, in steps as small as the heading's, and keeps a horizontal local x (one frame per physical pose,
+    with no 90 deg jump where the axis passes 45 deg)."""
+    from scipy.spatial.transform import Rotation
+
+    from gtn_torch.geometry.symmetry import canonical_symmetric_pose
+
+    headings = torch.linspace(-1.3, 1.3, 105, dtype=torch.float64)  # 1.5 deg steps
+    lying = [Rotation.from_euler("z", float(h)) * Rotation.from_euler("x", -math.pi / 2) for h in headings]
+    for group in ("square_z", "square_prism"):
+        qs = torch.tensor(Rotation.concatenate(lying).as_quat(scalar_first=True))
+        c = canonical_symmetric_pose(torch.cat([torch.zeros(len(qs), 3, dtype=torch.float64), qs], 1), group)
+        R = Rotation.from_quat(c[:, 3:].numpy(), scalar_first=True)
+        steps = (R[1:] * R[:-1].inv()).magnitude()
+        assert steps.max() < 0.03, (group, steps.max())
+        assert abs(R.apply([1.0, 0.0, 0.0])[:, 2]).max() < 1e-9
+
+
 class _Recording:
     """A recorded demo as SkillLibrary.fit reads it (skill, branch, times, states(), goal)."""
 

@@ -1,9 +1,13 @@
 """Poses of symmetric objects: one canonical orientation among the physically equivalent ones.
 
 An object invariant under the rotations ``G`` of a symmetry group (in its own frame) has the
-orientations ``R G_i``, all physically the same. The canonical one maximises ``trace(R G_i)`` (the
-smallest angle to the identity), so e.g. a cube's frame always has its z axis nearest to world up and
-its yaw in about [-45, 45) deg. Skill models (frames) and features (relative poses) both use this.
+orientations ``R G_i``, all physically the same. For a cube the canonical one maximises ``trace(R G_i)``
+(the smallest angle to the identity), so its frame always has its z axis nearest to world up and its
+yaw in about [-45, 45) deg. For the square groups the axis is fixed (``square_prism`` picks its end
+first) and the quarter turn about it is the one whose local x axis is nearest world x: for an upright
+prism that is the same choice, and for one lying with its axis anywhere but along world x it keeps a
+horizontal local x (nearest the identity would turn the frame by 90 deg once the axis passes 45 deg
+from world y). Skill models (frames) and features (relative poses) both use this.
 """
 
 from __future__ import annotations
@@ -59,7 +63,7 @@ def canonical_symmetric_pose(pose: torch.Tensor, group: str) -> torch.Tensor:
 
     Runs on every decision (features), so the group's matrices and quaternions are cached.
     ``square_prism``: first the end whose z axis points along :data:`PRISM_END_DIRECTION`, then the
-    ``square_z`` canonical turn about that axis.
+    ``square_z`` canonical turn about that axis (local x nearest world x, module docstring).
     """
     if group == "square_prism":
         z = quat_to_matrix(pose[..., 3:])[..., :, 2]
@@ -68,6 +72,11 @@ def canonical_symmetric_pose(pose: torch.Tensor, group: str) -> torch.Tensor:
         q = torch.where(toward < 0, quat_multiply(pose[..., 3:], half_x), pose[..., 3:])
         return canonical_symmetric_pose(torch.cat([pose[..., :3], q], -1), "square_z")
     Gt, qG = _group_tables(group)
+    if group == "square_z":
+        # world-x component of each quarter turn's local x axis: (a, b) . (R_00, R_01), (a, b) = G_i[:, 0]
+        R0 = quat_to_matrix(pose[..., 3:])[..., 0, :2]  # (..., 2)
+        best = (R0[..., None, :] * Gt[:, 0, :2]).sum(-1).argmax(-1)
+        return torch.cat([pose[..., :3], quat_canonical(quat_multiply(pose[..., 3:], qG[best]))], -1)
     R = quat_to_matrix(pose[..., 3:])  # (..., 3, 3)
     best = (R[..., None, :, :] * Gt).sum((-1, -2)).argmax(-1)  # trace(R G_i) = sum(R * G_i^T)
     return torch.cat([pose[..., :3], quat_canonical(quat_multiply(pose[..., 3:], qG[best]))], -1)
