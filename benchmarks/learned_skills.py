@@ -28,7 +28,7 @@ import time
 
 import torch
 
-from gtn_torch.backends.application import TaskFailedError
+from gtn_torch.backends.application import expert_rollout
 from gtn_torch.backends.mujoco.apps import make_application
 from gtn_torch.pipeline import prepare_demonstrations
 from gtn_torch.skills.library import SkillLibrary
@@ -40,25 +40,14 @@ def run_problems(app, lib, seeds, progress=None, task=None, failures=None):
     backend = app.make_backend()
     ok, total, solved = collections.Counter(), collections.Counter(), 0
     for seed in seeds:
-        inst = app.sample_instance(seed)
-        state = backend.reset(inst)
-        for step in range(12):
-            try:
-                d = app.expert_decision(state, inst.goal)
-            except TaskFailedError:  # a learned skill left the scene unrecoverable
-                break
-            if d is None:
-                break
-            out = backend.execute(lib.reference(*d, state, inst.goal))
-            good = bool((not out.aborted) and app.skill_effect_reached(*d, state, out.final_state, inst.goal))
-            total[d] += 1
-            ok[d] += good
-            state = out.final_state
-            if not good:
-                if failures is not None:
-                    failures.append((seed, step, *d))
-                break
-        solved += int(bool(app.is_solved(state, inst.goal)))
+        run = expert_rollout(app, backend, app.sample_instance(seed), reference=lib.reference,
+                             stop_at_missed_effect=True)
+        for step_index, step in enumerate(run.steps):
+            total[step.decision] += 1
+            ok[step.decision] += step.effect_reached
+            if not step.effect_reached and failures is not None:
+                failures.append((seed, step_index, *step.decision))
+        solved += int(run.solved)
         if progress is not None:
             progress.advance(task)
     return ok, total, solved

@@ -167,7 +167,7 @@ def _expert_runs(app, n_tasks: int) -> dict:
     """The expert on ``n_tasks`` problems from seed 10000 on (the report range)."""
     from rich.progress import track
 
-    from gtn_torch.backends.application import TaskFailedError
+    from gtn_torch.backends.application import expert_rollout
 
     backend = app.make_backend()
     exec_s, solved, failures = [], 0, []
@@ -175,20 +175,10 @@ def _expert_runs(app, n_tasks: int) -> dict:
     if n_tasks:
         for seed in track(range(10000, 10000 + n_tasks), description=f"expert, {app.name}"):
             inst = app.sample_instance(seed)
-            state = backend.reset(inst)
-            for _ in range(12):
-                try:
-                    decision = app.expert_decision(state, inst.goal)
-                except TaskFailedError:
-                    break
-                if decision is None:
-                    break
-                t0 = time.perf_counter()
-                state = backend.execute(app.expert_reference(*decision, state, inst.goal)).final_state
-                exec_s.append(time.perf_counter() - t0)
-            ok = app.is_solved(state, inst.goal)
-            solved += ok
-            if not ok:
+            run = expert_rollout(app, backend, inst)
+            exec_s += [step.seconds for step in run.steps]
+            solved += run.solved
+            if not run.solved:
                 failures.append({"seed": seed, "case": inst.info.get("case")})
     wall = time.perf_counter() - t_all
     return {

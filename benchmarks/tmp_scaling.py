@@ -28,7 +28,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from rich.progress import track  # noqa: E402
 
-from gtn_torch.backends.application import TaskFailedError  # noqa: E402
+from gtn_torch.backends.application import expert_rollout  # noqa: E402
 from gtn_torch.backends.mujoco.apps import make_application  # noqa: E402
 from gtn_torch.baselines.tmp import TmpPlanner  # noqa: E402
 from gtn_torch.pipeline import SkillExecutor  # noqa: E402
@@ -40,16 +40,8 @@ LONG_FAMILIES = {"bin_sorting": {"p_corner": 1.0, "p_wall": 0.0, "p_barcode_top"
 
 def expert_plan_length(app, backend, instance, max_steps: int = 12) -> int | None:
     """Skills the ground-truth operator needs with the scripted skills (None: it does not solve it)."""
-    state = backend.reset(instance)
-    for n in range(max_steps):
-        try:
-            decision = app.expert_decision(state, instance.goal)
-        except TaskFailedError:
-            return None
-        if decision is None:
-            return n
-        state = backend.execute(app.expert_reference(*decision, state, instance.goal)).final_state
-    return None
+    run = expert_rollout(app, backend, instance, max_steps=max_steps)
+    return len(run.plan) if run.stop == "solved" else None
 
 
 # the plan lengths each cell's problems have (ground truth with scripted skills)

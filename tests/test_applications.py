@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gtn_torch.backends.application import TaskFailedError
+from gtn_torch.backends.application import TaskFailedError, expert_rollout
 from gtn_torch.backends.mujoco.apps import Assembly, BinSorting, make_application
 from gtn_torch.backends.mujoco.apps import assembly as asm
 from gtn_torch.backends.mujoco.apps import bin_sorting as bs
@@ -15,23 +15,9 @@ from gtn_torch.backends.mujoco.apps.poses import compose, inverse, pose, state_f
 from gtn_torch.errors import GtnInputError
 
 
-def run_expert(app, be, seed, max_steps=10):
-    """Follow the expert on instance ``seed``; returns (solved, [(decision, effect_ok)], instance)."""
-    inst = app.sample_instance(seed)
-    s = be.reset(inst)
-    rng = np.random.default_rng(seed)
-    log = []
-    for _ in range(max_steps):
-        try:
-            dec = app.expert_decision(s, inst.goal)
-        except TaskFailedError:
-            return False, log, inst
-        if dec is None:
-            return app.is_solved(s, inst.goal), log, inst
-        out = be.execute(app.expert_reference(*dec, s, inst.goal, rng))
-        log.append((dec, (not out.aborted) and app.skill_effect_reached(*dec, s, out.final_state)))
-        s = out.final_state
-    return False, log, inst
+def run_expert(app, be, seed):
+    """The expert on instance ``seed``, with the demonstrator's variation (``rng = default_rng(seed)``)."""
+    return expert_rollout(app, be, app.sample_instance(seed), rng=np.random.default_rng(seed), max_steps=10)
 
 
 def find_seed(app, pred, start=0):
@@ -227,18 +213,18 @@ def test_grasp_transform_roundtrip():
 def test_assembly_expert_solves_paper_example_and_lying_to_peg(assembly):
     app, be = assembly
     seed = find_seed(app, lambda i: i.info["case"] == "standing" and i.info["target"] == "pallet")
-    solved, log, _ = run_expert(app, be, seed)
-    assert [d for d, _ in log] == [
+    run = run_expert(app, be, seed)
+    assert run.plan == [
         ("pick", "standing"),
         ("translate", "default"),
         ("pick", "boundary"),
         ("drop", "from_side"),
     ]
-    assert solved and all(ok for _, ok in log)
+    assert run.solved and all(step.effect_reached for step in run.steps)
     seed = find_seed(app, lambda i: i.info["case"].startswith("lying") and i.info["target"] == "peg")
-    solved, log, _ = run_expert(app, be, seed)
-    assert [d[0] for d, _ in log] == ["pick", "re_orient", "pick", "attach"]
-    assert solved and all(ok for _, ok in log)
+    run = run_expert(app, be, seed)
+    assert [skill for skill, _ in run.plan] == ["pick", "re_orient", "pick", "attach"]
+    assert run.solved and all(step.effect_reached for step in run.steps)
 
 
 def test_bin_expert_solves_paper_example_and_sort(bin_sorting):
@@ -249,28 +235,28 @@ def test_bin_expert_solves_paper_example_and_sort(bin_sorting):
             i.info["case"].startswith("corner") and i.info["barcode"] == "top" and i.info["product"] == "A"
         ),
     )
-    solved, log, _ = run_expert(app, be, seed)
-    assert [d[0] for d, _ in log] == ["press_shift", "pick_bin", "flip", "scan", "drop_bin"]
-    assert solved and all(ok for _, ok in log)
+    run = run_expert(app, be, seed)
+    assert [skill for skill, _ in run.plan] == ["press_shift", "pick_bin", "flip", "scan", "drop_bin"]
+    assert run.solved and all(step.effect_reached for step in run.steps)
     seed = find_seed(
         app,
         lambda i: (
             i.info["case"].startswith("wall") and i.info["product"] == "B" and i.info["barcode"] != "top"
         ),
     )
-    solved, log, _ = run_expert(app, be, seed)
-    assert [d[0] for d, _ in log] == ["pick_bin", "scan", "sort"]
-    assert solved and all(ok for _, ok in log)
+    run = run_expert(app, be, seed)
+    assert [skill for skill, _ in run.plan] == ["pick_bin", "scan", "sort"]
+    assert run.solved and all(step.effect_reached for step in run.steps)
 
 
 def _rates(app, be, seeds):
     solved, per = 0, {}
     for seed in seeds:
-        ok, log, _ = run_expert(app, be, seed)
-        solved += ok
-        for dec, eff in log:
-            n, k = per.get(dec, (0, 0))
-            per[dec] = (n + 1, k + int(eff))
+        run = run_expert(app, be, seed)
+        solved += run.solved
+        for step in run.steps:
+            n, k = per.get(step.decision, (0, 0))
+            per[step.decision] = (n + 1, k + int(step.effect_reached))
     return solved / len(seeds), per
 
 

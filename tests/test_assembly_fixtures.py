@@ -10,7 +10,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from gtn_torch.backends.application import TaskFailedError
+from gtn_torch.backends.application import expert_rollout
 from gtn_torch.backends.base import TaskInstance
 from gtn_torch.backends.mujoco.apps import Assembly
 from gtn_torch.backends.mujoco.apps import assembly as asm
@@ -55,22 +55,9 @@ def _np(state: State, name: str) -> np.ndarray:
     return state.objects[name].numpy().astype(np.float64)
 
 
-def run_expert(app, be, inst, max_steps=10):
-    """Follow the expert from ``inst``; returns (solved, [(decision, effect_ok)], final state)."""
-    s = be.reset(inst)
-    rng = np.random.default_rng(inst.seed)
-    log = []
-    for _ in range(max_steps):
-        try:
-            dec = app.expert_decision(s, inst.goal)
-        except TaskFailedError:
-            return False, log, s
-        if dec is None:
-            return app.is_solved(s, inst.goal), log, s
-        out = be.execute(app.expert_reference(*dec, s, inst.goal, rng))
-        log.append((dec, (not out.aborted) and app.skill_effect_reached(*dec, s, out.final_state, inst.goal)))
-        s = out.final_state
-    return False, log, s
+def run_expert(app, be, inst):
+    """The expert from ``inst``, with the demonstrator's variation (``rng = default_rng(inst.seed)``)."""
+    return expert_rollout(app, be, inst, rng=np.random.default_rng(inst.seed), max_steps=10)
 
 
 def moved(inst: TaskInstance, **new: np.ndarray) -> TaskInstance:
@@ -215,9 +202,10 @@ def test_expert_seats_the_cap_on_a_peg_moved_by_the_full_range(fixed):
     app, be = fixed
     inst = find(app, lambda i: i.info["case"] == "standing" and i.info["target"] == "peg")
     peg = shifted("peg", 0.08, 0.08, 30.0)
-    solved, log, s = run_expert(app, be, moved(inst, peg=peg))
-    assert [d[0] for d, _ in log] == ["pick", "attach"] and all(ok for _, ok in log)
-    assert solved
+    run = run_expert(app, be, moved(inst, peg=peg))
+    assert [skill for skill, _ in run.plan] == ["pick", "attach"] and all(st.effect_reached for st in run.steps)
+    assert run.solved
+    s = run.final_state
     # physically: the cap's centre over the post as MuJoCo has it, seated, square to the post
     cap = _np(s, "cap")
     post = geom_pos(be, "peg_post")
@@ -235,10 +223,10 @@ def test_expert_drops_into_a_moved_pallet_from_a_moved_platform(fixed):
     inst = find(app, lambda i: i.info["case"] == "standing" and i.info["target"] == "pallet")
     platform, pallet = shifted("platform", 0.03, -0.03, 10.0), shifted("pallet", 0.08, -0.08, -30.0)
     assert instances.layout_clear({"platform": platform, "pallet": pallet, "peg": asm.fixture_poses()["peg"]})
-    solved, log, s = run_expert(app, be, moved(inst, platform=platform, pallet=pallet))
-    assert [d for d, _ in log] == [("pick", "standing"), ("translate", "default"), ("pick", "boundary"),
-                                   ("drop", "from_side")]
-    assert solved and all(ok for _, ok in log)
+    run = run_expert(app, be, moved(inst, platform=platform, pallet=pallet))
+    assert run.plan == [("pick", "standing"), ("translate", "default"), ("pick", "boundary"), ("drop", "from_side")]
+    assert run.solved and all(st.effect_reached for st in run.steps)
+    s = run.final_state
     # physically: inside the pallet's walls as MuJoCo has them, lying
     import mujoco
 
@@ -253,8 +241,9 @@ def test_expert_lays_a_lying_cap_into_a_pallet_turned_the_other_way(fixed):
     app, be = fixed
     inst = find(app, lambda i: i.info["case"].startswith("lying") and i.info["target"] == "pallet")
     pallet = shifted("pallet", -0.08, -0.08, 30.0)
-    solved, log, s = run_expert(app, be, moved(inst, pallet=pallet, platform=shifted("platform", -0.03, 0.03, -10.0)))
-    assert [d for d, _ in log] == [("pick", "lying"), ("drop", "from_top")] and solved
+    run = run_expert(app, be, moved(inst, pallet=pallet, platform=shifted("platform", -0.03, 0.03, -10.0)))
+    assert run.plan == [("pick", "lying"), ("drop", "from_top")] and run.solved
+    s = run.final_state
     assert np.linalg.norm(_np(s, "cap")[:2] - pallet[:2]) < 0.05
 
 
@@ -277,6 +266,6 @@ def test_describe_measures_the_edge_of_the_moved_platform():
 def test_expert_success_rate_with_moving_fixtures(split, n, bound):
     app = Assembly(Assembly.ood_params() if split == "ood" else {})
     be = app.make_backend()
-    rate = sum(run_expert(app, be, app.sample_instance(seed))[0] for seed in range(5000, 5000 + n)) / n
+    rate = sum(run_expert(app, be, app.sample_instance(seed)).solved for seed in range(5000, 5000 + n)) / n
     print(split, rate)
     assert rate >= bound

@@ -14,18 +14,23 @@ scene. The coordination layer codes against this interface only:
 * ``make_backend()``: a fresh backend for this cell;
 * ``describe(state, goal)`` / ``describe_skills()``: what the operator console says about a state and
   the skills, in words.
+
+:func:`expert_rollout` follows the ground-truth operator through one problem, with the scripted skills or
+any other executor (learned skills): the tests and benchmarks that measure the cells run through it.
 """
 
 from __future__ import annotations
 
 import abc
 import copy
-from collections.abc import Mapping
+import dataclasses
+import time
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
-from gtn_torch.backends.base import Backend, ReferenceTrajectory, TaskInstance
+from gtn_torch.backends.base import Backend, ExecutionOutcome, ReferenceTrajectory, TaskInstance
 from gtn_torch.errors import GtnInputError
 from gtn_torch.skills.spec import SkillSpec
 from gtn_torch.state import State
@@ -194,3 +199,78 @@ class Application(abc.ABC):
     def skill_branches(self) -> list[tuple[str, str]]:
         """Every ``(skill, branch)`` pair, in skill order."""
         return [(name, b) for name, spec in self.skills.items() for b in spec.branches]
+
+
+@dataclasses.dataclass
+class RolloutStep:
+    """One executed decision of :func:`expert_rollout`: ``effect_reached`` is False for an aborted execution;
+    ``seconds`` is the wall time of the execution alone."""
+
+    decision: tuple[str, str]
+    effect_reached: bool
+    outcome: ExecutionOutcome
+    seconds: float
+
+
+@dataclasses.dataclass
+class Rollout:
+    """One problem under the ground truth's decisions. ``stop``: ``"solved"`` (the operator has nothing left
+    to do; ``solved`` says whether the goal test agrees), ``"task_failed"`` (no recovery),
+    ``"effect_missed"`` (with ``stop_at_missed_effect``) or ``"max_steps"``."""
+
+    solved: bool
+    steps: list[RolloutStep]
+    final_state: State
+    stop: str
+
+    @property
+    def plan(self) -> list[tuple[str, str]]:
+        return [step.decision for step in self.steps]
+
+
+def expert_rollout(
+    app: Application,
+    backend: Backend,
+    instance: TaskInstance,
+    reference: Callable[[str, str, State, State], ReferenceTrajectory] | None = None,
+    rng: np.random.Generator | None = None,
+    max_steps: int = 12,
+    stop_at_missed_effect: bool = False,
+) -> Rollout:
+    """Lay out ``instance`` on ``backend`` and execute the ground-truth operator's decisions until it has
+    none left, at most ``max_steps`` of them.
+
+    Args:
+        reference: ``(skill, branch, state, goal) -> ReferenceTrajectory``, the executor (for example a
+            :class:`~gtn_torch.skills.library.SkillLibrary`'s ``reference``); default the scripted expert,
+            ``app.expert_reference`` with ``rng`` (None: its nominal execution).
+        stop_at_missed_effect: stop at the first execution whose effect is not reached (to count a
+            learned skill's failures without the states it leaves behind).
+    """
+    if reference is None:
+        def reference(skill: str, branch: str, state: State, goal: State) -> ReferenceTrajectory:
+            return app.expert_reference(skill, branch, state, goal, rng)
+
+    goal = instance.goal
+    state = backend.reset(instance)
+    steps: list[RolloutStep] = []
+    stop = "max_steps"
+    for _ in range(max_steps):
+        try:
+            decision = app.expert_decision(state, goal)
+        except TaskFailedError:
+            stop = "task_failed"
+            break
+        if decision is None:
+            stop = "solved"
+            break
+        t0 = time.perf_counter()
+        outcome = backend.execute(reference(*decision, state, goal))
+        seconds = time.perf_counter() - t0
+        reached = (not outcome.aborted) and bool(app.skill_effect_reached(*decision, state, outcome.final_state, goal))
+        steps.append(RolloutStep(tuple(decision), reached, outcome, seconds))
+        state = outcome.final_state
+        if stop_at_missed_effect and not reached:
+            stop = "effect_missed"
+            break
+    return Rollout(bool(app.is_solved(state, goal)), steps, state, stop)
