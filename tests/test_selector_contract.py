@@ -271,6 +271,24 @@ def test_single_taught_class_is_not_certain():
     assert LogisticSelector().fit(x[None], ["a"]).predict(x)[1] == 1.0
 
 
+@pytest.mark.parametrize("d", [5, 100])
+def test_scaled_prior_confidence_does_not_depend_on_the_feature_length(d):
+    """A node taught one successor 4 times, at states spread by 4 cm per coordinate (moved fixtures), is
+    confident at a new state of that spread whatever the feature's length, and unsure far from the data;
+    with a prior per coordinate a 100-coordinate feature keeps it asking."""
+    gen = torch.Generator().manual_seed(d)
+    X = 0.04 * torch.randn(5, d, generator=gen, dtype=torch.float64)
+    conf = {}
+    for scaled in (True, False):
+        sel = BayesianLogisticSelector(["a"], scaled_prior=scaled)
+        for x in X[:4]:
+            sel.add_sample(x, "a")
+        conf[scaled] = (sel.predict(X[4])[1], sel.predict(X[4] + 0.5)[1])
+    assert conf[True][0] > 0.85 and conf[True][1] < 0.7
+    if d == 100:
+        assert conf[False][0] < 0.8
+
+
 def test_ard_finds_the_relevant_block_and_explain_adds_up():
     rng = np.random.default_rng(5)
     n = 20

@@ -16,6 +16,16 @@ The MAP weights come from a batched Newton solve; the Laplace posterior is ``N(w
 approximation ``q_r = sigma(mu / sqrt(1 + pi s^2 / 8))``, ``mu = w_r . z~``, ``s^2 = z~^T H_r^-1 z~``: the
 variance grows away from the data, so the confidence falls there, and it shrinks as answers arrive.
 
+**A prior stated for the logit, not per coordinate.** With ``scaled_prior`` every weight's
+prior precision is ``alpha_b * D``, ``D = max(1, mean_m ||z_m||^2)`` the mean squared norm of the
+standardised training features: the logit's prior variance over the data is then ``1 / alpha_b`` whatever
+the feature's length (a linear-kernel Gaussian process normalised by its dimension). Without it a new
+state's predictive variance grows with the number of coordinates it differs in: with a 100-coordinate
+feature and a handful of answers a node with one successor, taught again and again, still asked (the
+new state is off the span of the few answers in most coordinates). A state far outside the data
+(``||z||^2 >> D``) still gets a wide predictive. ARD's upper bound scales with ``D``, its lower bound
+does not, so a block that separates the classes can be as relevant as without the scaling.
+
 **One distribution from the rows.** The rows are independent binary models ("is it class k?"); exactly one
 answer is right, so ``combine="odds"`` conditions on that event: ``p_k ~ q_k / (1 - q_k)`` (the product of
 row ``k`` true and all others false, divided by the factor common to all classes). Normalising the ``q_k``
@@ -95,6 +105,8 @@ class BayesianLogisticSelector(Selector):
         ard_iters: evidence / Laplace alternations per refit.
         alpha_bounds: ``[min, max]`` of the block precisions.
         blocks: ``[[name, size], ...]`` covering the feature (or None: one block per coordinate).
+        scaled_prior: state the weights' prior for the logit over the data (module docstring; the edge
+            selectors' config turns it on).
         max_iter, tol: Newton iterations and gradient tolerance (max abs).
         novelty_floor, novelty_per_class: see :class:`Selector` (not needed by this selector).
     """
@@ -113,6 +125,7 @@ class BayesianLogisticSelector(Selector):
         ard_iters: int = 8,
         alpha_bounds: Sequence[float] = (0.1, 10.0),
         blocks: Sequence[Sequence[Any]] | None = None,
+        scaled_prior: bool = False,
         max_iter: int = 100,
         tol: float = 1e-9,
         novelty_floor: float = 0.05,
@@ -139,6 +152,7 @@ class BayesianLogisticSelector(Selector):
         self.ard_iters = int(ard_iters)
         self.alpha_bounds = (lo, hi)
         self.blocks = _blocks_of(blocks)
+        self.scaled_prior = bool(scaled_prior)
         self.max_iter = int(max_iter)
         self.tol = float(tol)
         self.fit_classes: list[str] = []
@@ -168,6 +182,7 @@ class BayesianLogisticSelector(Selector):
             "ard_iters": self.ard_iters,
             "alpha_bounds": list(self.alpha_bounds),
             "blocks": None if self.blocks is None else [list(b) for b in self.blocks],
+            "scaled_prior": self.scaled_prior,
             "max_iter": self.max_iter,
             "tol": self.tol,
             "novelty_floor": self.novelty_floor,
@@ -232,8 +247,10 @@ class BayesianLogisticSelector(Selector):
         if self.has_absent_row:
             T = torch.cat([T, torch.zeros(1, n, dtype=torch.float64)])
         n_blocks = int(blk.max()) + 1 if d else 0
-        alpha = torch.full((n_blocks,), self.prior_precision, dtype=torch.float64)
-        lo, hi = self.alpha_bounds
+        # the prior's scale D (module docstring): the mean squared norm of the standardised features
+        D = float(Z[:, :d].pow(2).sum(1).mean().clamp_min(1.0)) if (self.scaled_prior and d) else 1.0
+        alpha = torch.full((n_blocks,), self.prior_precision * D, dtype=torch.float64)
+        lo, hi = self.alpha_bounds[0], self.alpha_bounds[1] * D
         W = torch.zeros(T.shape[0], d + 1, dtype=torch.float64)
         iters = self.ard_iters if (self.ard and len(present) >= 2 and d) else 0
         for it in range(iters + 1):

@@ -7,3 +7,4 @@ prior_precision: 1.0
 intercept_precision: 0.3
 scale_floor: 0.05          # feature units: the smallest spread taken as meaningful (5 cm)
 ard: true
+scaled_prior: false        # closed sets separated by a few coordinates (docs/results/tuning.md)

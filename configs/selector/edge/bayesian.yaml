@@ -7,3 +7,4 @@ params:
   scale_floor: 0.05
   open_set: true
   ard: true
+  scaled_prior: true         # the logit's prior variance independent of the feature's length (gtn_torch.selectors.bayesian)
