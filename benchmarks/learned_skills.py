@@ -10,7 +10,7 @@ per demo seed, and tasks solved.
 Tuning uses demo seeds below 10000 and problem seeds 5000-5999 (the default); never report seeds.
 
 Run: ``python benchmarks/learned_skills.py [--cells assembly,bin_sorting] [--demo-seeds 1,2,3]
-[--problems 20] [--demos-per-branch 2] [--problem-seed0 5000]
+[--problems 20] [--demos-per-branch 3] [--problem-seed0 5000]
 [--carry-rotation-rule frames|spread] [--release-ramp-steps N]`` (the last two override the library's
 module constants, for ablations). The demos are cached under ``$GTN_CACHE`` (default
 ``~/.cache/gtn_torch``; the main job's cache, so its demos are shared). The LAST line is one JSON object:
@@ -58,7 +58,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--cells", default="assembly,bin_sorting")
     ap.add_argument("--demo-seeds", default="1,2,3")
     ap.add_argument("--problems", type=int, default=20)
-    ap.add_argument("--demos-per-branch", type=int, default=2)
+    ap.add_argument("--demos-per-branch", type=int, default=3)
     ap.add_argument("--problem-seed0", type=int, default=5000)
     ap.add_argument("--carry-rotation-rule", default=None, help="library.CARRY_ROTATION_RULE (frames|spread)")
     ap.add_argument("--release-ramp-steps", type=int, default=None, help="library.RELEASE_RAMP_STEPS (0: none)")

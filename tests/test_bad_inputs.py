@@ -154,7 +154,7 @@ CONTRADICTIONS = [
     (["selector/branch=precondition"], "selector.branch"),
     (["selector/edge=logistic"], "selector.edge"),
     (["skills.demo_seed=5"], "skills.demo_seed is 2.*= 5"),
-    (["skills.demos_per_branch=3"], "skills.demos_per_branch is 2.*= 3"),
+    (["skills.demos_per_branch=4"], "skills.demos_per_branch is 3.*= 4"),
     (["coordinator.rho_edge=0.5"], "coordinator.rho_edge is 0.8.*= 0.5"),
     (["experiment=smoke"], "experiment=smoke"),
 ]
