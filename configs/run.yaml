@@ -20,7 +20,7 @@ out_dir: ${hydra:runtime.output_dir}
 
 skills:
   executor: learned        # learned (the paper) | expert (scripted skills: isolates coordination)
-  demos_per_branch: 3      # per (skill, branch): 27 (assembly) / 39 (bin sorting) demonstrations (docs/results/tuning.md)
+  demos_per_branch: 3      # per (skill, branch): 27 (assembly) / 37 (bin sorting) demonstrations (docs/results/tuning.md)
   demo_seed: ${seed}       # each seed records its own demonstrations
   cache_dir: ${oc.env:GTN_CACHE,${hydra:runtime.cwd}/data_cache}
   retrieval: {}
