@@ -231,7 +231,8 @@ def _with_cap(state: State, pose) -> State:
 
 
 def test_canonical_pose_is_the_equivalent_orientation_nearest_the_world_axes():
-    """Brute force with scipy: of all q * g (g in the group), the one with the smallest rotation angle."""
+    """Brute force with scipy over all q * g (g in the group): for a cube the one with the smallest rotation
+    angle; for the square about z the one whose local x axis is nearest world x."""
     from scipy.spatial.transform import Rotation
 
     from gtn_torch.geometry.symmetry import canonical_symmetric_pose, symmetry_rotations
@@ -243,7 +244,8 @@ def test_canonical_pose_is_the_equivalent_orientation_nearest_the_world_axes():
         got = canonical_symmetric_pose(poses, group)
         for pose, c in zip(poses.numpy(), got.numpy()):
             candidates = Rotation.from_quat(pose[3:], scalar_first=True) * G
-            best = candidates[int(np.argmin(candidates.magnitude()))]
+            score = -candidates.magnitude() if group == "cube" else candidates.apply([1.0, 0.0, 0.0])[:, 0]
+            best = candidates[int(np.argmax(score))]
             assert (best.inv() * Rotation.from_quat(c[3:], scalar_first=True)).magnitude() < 1e-9
             np.testing.assert_allclose(c[:3], pose[:3])
 
