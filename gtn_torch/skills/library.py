@@ -20,6 +20,7 @@ import torch
 
 from gtn_torch.errors import GtnInputError, ModelFormatError
 from gtn_torch.geometry.quaternion import (
+    quat_angle,
     quat_apply,
     quat_canonical,
     quat_inverse,
@@ -272,6 +273,11 @@ def carried_point_demo(
     return dataclasses.replace(demo, observations=obs)
 
 
+def segment_motion(poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(T - 1,) distances (m) and rotation angles (rad) between consecutive ``(T, 7)`` hand poses."""
+    return (poses[1:, :3] - poses[:-1, :3]).norm(dim=-1), quat_angle(poses[:-1, 3:], poses[1:, 3:])
+
+
 def demo_peak_speeds(demos: Sequence[SkillDemo]) -> tuple[float, float]:
     """The largest linear (m/s) and angular (rad/s) hand speed between samples over ``demos``."""
     v_max = w_max = 0.0
@@ -279,10 +285,8 @@ def demo_peak_speeds(demos: Sequence[SkillDemo]) -> tuple[float, float]:
         p = dm.observations[:, :7]
         if p.shape[0] < 2:
             continue
-        v = (p[1:, :3] - p[:-1, :3]).norm(dim=-1) / dm.dt
-        dots = (p[1:, 3:] * p[:-1, 3:]).sum(-1).abs().clamp(max=1.0)
-        w = 2 * torch.acos(dots) / dm.dt
-        v_max, w_max = max(v_max, float(v.max())), max(w_max, float(w.max()))
+        dist, angle = segment_motion(p)
+        v_max, w_max = max(v_max, float(dist.max()) / dm.dt), max(w_max, float(angle.max()) / dm.dt)
     return v_max, w_max
 
 
@@ -294,8 +298,7 @@ def limit_speed(ref: ReferenceTrajectory, v_max: float, w_max: float) -> Referen
     if p.shape[0] < 2:
         return ref
     dt = ref.times[1:] - ref.times[:-1]
-    dist = (p[1:, :3] - p[:-1, :3]).norm(dim=-1)
-    angle = 2 * torch.acos((p[1:, 3:] * p[:-1, 3:]).sum(-1).abs().clamp(max=1.0))
+    dist, angle = segment_motion(p)
     need = torch.maximum(dist / v_max, angle / w_max)
     if bool((need <= dt).all()):
         return ref
