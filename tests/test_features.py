@@ -297,6 +297,29 @@ def test_chain_in_next_fold_against_homogeneous_matrices():
     np.testing.assert_allclose(paper[:7].numpy(), ref_relative(frames[0], frames[1]), atol=1e-10)
 
 
+def test_context_objects_extend_the_branch_chain_only():
+    """A skill's context objects are frames of its branch feature (after its objects), against scipy;
+    the edge feature of the same node and the skill's model frames do not see them."""
+    rng = np.random.default_rng(12)
+    s, g = rand_state(rng), rand_state(rng)
+    pick = SkillSpec("pick", ("cap",), ("a", "b"), context_objects=("pallet",))
+    skills = {**SKILLS, "pick": pick}
+    chain = RelativeFrameChain(skills, facts=FACTS, chain_translation="in_next")
+    v = chain(s, pick)
+    assert v.shape == (chain.dim(pick),) == (2 * 7 + 5,) and pick.n_frames == 2
+    assert torch.equal(v, chain(s, "pick"))
+    cap_in_pallet = (np.linalg.inv(matrix(s.objects["pallet"].tolist())) @ matrix(s.objects["cap"].tolist()))[:3, 3]
+    np.testing.assert_allclose(v[7:10].numpy(), cap_in_pallet, atol=1e-12)
+    assert [n for n, _ in chain.blocks(pick)][2:4] == ["cap->pallet/translation", "cap->pallet/rotation"]
+    plain = EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True)
+    edge = EdgeFeature.for_skills(skills, facts=FACTS, fold=True)
+    assert torch.equal(edge(s, "pick", g), plain(s, "pick", g))
+    assert edge.dim("pick") == sum(n for _, n in edge.blocks("pick")) == edge(s, pick, g).numel()
+    with pytest.raises(GtnInputError, match="context_objects"):
+        SkillSpec("pick", ("cap",), context_objects=("cap",))
+    assert SkillSpec.from_json(pick.to_json()) == pick
+
+
 def test_edge_feature_current_positions_and_fold():
     rng = np.random.default_rng(12)
     s, g = rand_state(rng), rand_state(rng)

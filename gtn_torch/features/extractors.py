@@ -209,10 +209,11 @@ def _transform_blocks(name: str, rotation: str) -> list[tuple[str, int]]:
 
 
 def _objects_of(
-    skill_or_node: SkillSpec | str, objects_by_node: Mapping[str, Sequence[str]]
+    skill_or_node: SkillSpec | str, objects_by_node: Mapping[str, Sequence[str]], with_context: bool = False
 ) -> tuple[str, ...]:
+    """A spec's ``objects`` (``branch_objects`` ``with_context``), or a node's entry in ``objects_by_node``."""
     if isinstance(skill_or_node, SkillSpec):
-        return skill_or_node.objects
+        return skill_or_node.branch_objects if with_context else skill_or_node.objects
     try:
         return tuple(objects_by_node[skill_or_node])
     except KeyError:
@@ -286,9 +287,10 @@ class FeatureExtractor(abc.ABC):
 class RelativeFrameChain(FeatureExtractor):
     """Branch-selector feature ``v = (F_01, ..., F_(P-1)P, facts)`` (eq. 4).
 
-    Frames: 0 = end-effector pose, then the poses of the skill's objects in ``SkillSpec.objects``
-    order. Each ``F_(i)(i+1)`` is :func:`relative_pose` (3 + 4, or 3 + 3 with ``rotation="logmap"``).
-    Facts of ``state`` follow (see :class:`FactEncoder`); optionally the gripper value.
+    Frames: 0 = end-effector pose, then the poses of the skill's objects in ``SkillSpec.branch_objects``
+    order (its ``objects``, then its ``context_objects``). Each ``F_(i)(i+1)`` is :func:`relative_pose`
+    (3 + 4, or 3 + 3 with ``rotation="logmap"``). Facts of ``state`` follow (see :class:`FactEncoder`);
+    optionally the gripper value.
 
     Args:
         skills: skill name -> SkillSpec (needed when called with a node name instead of a spec).
@@ -327,7 +329,7 @@ class RelativeFrameChain(FeatureExtractor):
         self.facts = FactEncoder(facts)
         self.include_gripper = bool(include_gripper)
         self.objects_by_node: dict[str, tuple[str, ...]] = {
-            name: tuple(spec.objects) for name, spec in (skills or {}).items()
+            name: spec.branch_objects for name, spec in (skills or {}).items()
         }
         self.objects_by_node.update({k: tuple(v) for k, v in (objects_by_node or {}).items()})
 
@@ -360,20 +362,20 @@ class RelativeFrameChain(FeatureExtractor):
         self, state: State, skill_or_node: SkillSpec | str, goal: State | None = None
     ) -> torch.Tensor:
         state = _check_state(state, "state")
-        parts = [self.chain(state, _objects_of(skill_or_node, self.objects_by_node))]
+        parts = [self.chain(state, _objects_of(skill_or_node, self.objects_by_node, with_context=True))]
         if self.include_gripper:
             parts.append(torch.tensor([state.gripper], dtype=torch.float64))
         parts.append(self.facts(state.facts))
         return torch.cat(parts)
 
     def dim(self, skill_or_node: SkillSpec | str) -> int:
-        n = len(_objects_of(skill_or_node, self.objects_by_node))
+        n = len(_objects_of(skill_or_node, self.objects_by_node, with_context=True))
         return self.chain_dim(n) + int(self.include_gripper) + self.facts.dim
 
     def blocks(
         self, skill_or_node: SkillSpec | str, prefix: str = "", fact_prefix: str = "fact"
     ) -> list[tuple[str, int]]:
-        out = self.chain_blocks(_objects_of(skill_or_node, self.objects_by_node), prefix)
+        out = self.chain_blocks(_objects_of(skill_or_node, self.objects_by_node, with_context=True), prefix)
         if self.include_gripper:
             out.append((f"{prefix}gripper", 1))
         return out + self.facts.blocks(fact_prefix)
@@ -482,7 +484,7 @@ class EdgeFeature(FeatureExtractor):
         if self.fold:
             parts.append(fold_transform(to_goal, self.rotation).reshape(-1))
         parts += [torch.tensor([state.gripper], dtype=torch.float64), self.facts(state.facts)]
-        parts.append(self._chain(goal, skill_or_node))
+        parts += [self._chain.chain(goal, objects), self._chain.facts(goal.facts)]
         if self.current_positions:
             parts.append(pairwise_positions(cur, self.fold))
         return torch.cat(parts)
@@ -491,7 +493,7 @@ class EdgeFeature(FeatureExtractor):
         n = len(_objects_of(skill_or_node, self.objects_by_node))
         per = 3 + rotation_dim(self.rotation) + (6 if self.fold else 0)
         pairs = (n + 1) * n * 3 * (2 if self.fold else 1) if self.current_positions else 0
-        return (n + 1) * per + 1 + self.facts.dim + self._chain.dim(skill_or_node) + pairs
+        return (n + 1) * per + 1 + 2 * self.facts.dim + self._chain.chain_dim(n) + pairs
 
     def blocks(self, skill_or_node: SkillSpec | str) -> list[tuple[str, int]]:
         """``to_goal/{frame}/...`` (and ``.../fold``), ``gripper``, ``fact/...``, the goal's chain
@@ -501,7 +503,7 @@ class EdgeFeature(FeatureExtractor):
         if self.fold:
             out += [(f"to_goal/{f}/fold", 6) for f in frames]
         out += [("gripper", 1), *self.facts.blocks("fact")]
-        out += self._chain.blocks(skill_or_node, prefix="goal/", fact_prefix="goal_fact")
+        out += self._chain.chain_blocks(frames[1:], prefix="goal/") + self.facts.blocks("goal_fact")
         if self.current_positions and len(frames) > 1:
             pairs = [f"{frames[i]}_in_{frames[j]}" for j in range(len(frames)) for i in range(len(frames)) if i != j]
             out += [(f"pos/{p}", 3) for p in pairs]

@@ -33,6 +33,10 @@ class SkillSpec:
             frames only, where the skill's motion is invariant under more than the object is: a pick
             grasps a square cap across its sides whichever end its opening is (``"square_prism"``),
             while the features (and other skills) keep telling the ends apart.
+        context_objects: objects the choice of branch depends on but the motion does not (a pick's branch
+            on where the part stands on its fixture): the branch feature's frames after ``objects``, not
+            frames of the skill model (each frame of the model must be matched by the demonstrations'
+            variation; a fixture the motion ignores only adds spread).
     """
 
     name: str
@@ -42,6 +46,7 @@ class SkillSpec:
     object_symmetries: tuple[tuple[str, str], ...] = ()
     goal_objects: tuple[str, ...] = ()
     frame_symmetries: tuple[tuple[str, str], ...] = ()
+    context_objects: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.branches:
@@ -53,6 +58,13 @@ class SkillSpec:
         object.__setattr__(self, "objects", tuple(self.objects))
         object.__setattr__(self, "branches", tuple(self.branches))
         object.__setattr__(self, "goal_objects", tuple(self.goal_objects))
+        object.__setattr__(self, "context_objects", tuple(self.context_objects))
+        repeated = sorted(set(self.objects) & set(self.context_objects))
+        if repeated or len(set(self.context_objects)) != len(self.context_objects):
+            raise GtnInputError(
+                f"skill {self.name!r}: context_objects {list(self.context_objects)} must be distinct and not "
+                f"among objects {list(self.objects)}"
+            )
         for field in ("object_symmetries", "frame_symmetries"):
             sym = tuple((str(o), str(g)) for o, g in getattr(self, field))
             for o, g in sym:
@@ -68,6 +80,11 @@ class SkillSpec:
         """object -> the symmetry its frame is canonicalised with in this skill (frame_symmetries over
         object_symmetries)."""
         return {**dict(self.object_symmetries), **dict(self.frame_symmetries)}
+
+    @property
+    def branch_objects(self) -> tuple[str, ...]:
+        """The branch feature's objects: ``objects`` then ``context_objects``."""
+        return self.objects + self.context_objects
 
     @property
     def n_frames(self) -> int:

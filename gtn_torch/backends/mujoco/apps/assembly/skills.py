@@ -45,7 +45,12 @@ def skill_specs() -> dict[str, SkillSpec]:
     # with the opening either way would otherwise be frames turned by 180 deg
     prism = (("cap", "square_prism"),)
     return {
-        "pick": SkillSpec("pick", ("cap",), ("lying", "standing", "boundary"), 18, cap, frame_symmetries=prism),
+        # which grasp a standing cap needs depends on where it stands on the platform (its -y edge), which
+        # the pick's motion does not: the platform is a frame of the branch feature only
+        "pick": SkillSpec(
+            "pick", ("cap",), ("lying", "standing", "boundary"), 18, cap, frame_symmetries=prism,
+            context_objects=("platform",),
+        ),
         "re_orient": SkillSpec("re_orient", ("cap",), ("opening_left", "opening_right"), 21, cap),
         "translate": SkillSpec("translate", ("cap", "platform"), ("default",), 16, cap),
         "attach": SkillSpec("attach", ("cap", "peg"), ("default",), 18, cap),
