@@ -250,6 +250,38 @@ def test_canonical_pose_is_the_equivalent_orientation_nearest_the_world_axes():
             np.testing.assert_allclose(c[:3], pose[:3])
 
 
+def test_canonical_pose_nearest_a_reference_frame():
+    """With a reference orientation, brute force with scipy over all q * g: for a cube the one nearest the
+    reference (smallest angle of q_ref^-1 q g), for the square about z the one whose local x is nearest the
+    reference's x axis; an upright square cap's turn relative to a yawed reference is then within 45 deg."""
+    from scipy.spatial.transform import Rotation
+
+    from gtn_torch.geometry.symmetry import canonical_symmetric_pose, symmetry_rotations
+
+    rng = np.random.default_rng(5)
+    poses = torch.tensor([rand_pose(rng) for _ in range(200)], dtype=torch.float64)
+    refs = torch.tensor([rand_pose(rng)[3:] for _ in range(200)], dtype=torch.float64)
+    for group in ("cube", "square_z"):
+        G = Rotation.from_matrix(symmetry_rotations(group).numpy())
+        got = canonical_symmetric_pose(poses, group, refs)
+        for pose, ref, c in zip(poses.numpy(), refs.numpy(), got.numpy()):
+            r_ref = Rotation.from_quat(ref, scalar_first=True)
+            candidates = Rotation.from_quat(pose[3:], scalar_first=True) * G
+            if group == "cube":
+                score = -(r_ref.inv() * candidates).magnitude()
+            else:
+                score = candidates.apply([1.0, 0.0, 0.0]) @ r_ref.apply([1.0, 0.0, 0.0])
+            best = candidates[int(np.argmax(score))]
+            assert (best.inv() * Rotation.from_quat(c[3:], scalar_first=True)).magnitude() < 1e-9
+            np.testing.assert_allclose(c[:3], pose[:3])
+    yaws = np.radians(np.linspace(-180, 180, 73))
+    upright = torch.tensor([[0, 0, 0, *Rotation.from_euler("z", y).as_quat(scalar_first=True)] for y in yaws])
+    peg = torch.tensor(Rotation.from_euler("z", 40, degrees=True).as_quat(scalar_first=True)).expand(len(yaws), 4)
+    rel = Rotation.from_quat(canonical_symmetric_pose(upright, "square_z", peg)[:, 3:].numpy(), scalar_first=True)
+    turn = (Rotation.from_quat(peg.numpy(), scalar_first=True).inv() * rel).as_euler("zyx", degrees=True)[:, 0]
+    assert np.all(np.abs(turn) <= 45 + 1e-9)
+
+
 def test_symmetric_object_features_ignore_the_symmetry():
     """A cube turned by one of its symmetries (another face up) is the same cube: with
     ``canonical_symmetric`` the chain and edge features do not change; without it they do."""

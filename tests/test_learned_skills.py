@@ -76,6 +76,39 @@ def test_symmetric_frames_are_canonical():
         assert torch.allclose(c[0, 3:].abs(), q.abs(), atol=1e-9)  # the pose nearest the world axes
 
 
+def test_skill_frames_canonicalise_nearest_the_symmetry_reference():
+    """An upright square cap turned from -80 to 80 deg by a peg at 40 deg: with ``symmetry_reference="peg"``
+    its frame's turn relative to the peg stays within 45 deg and changes only where the cap turns the
+    other way round (once, at the peg's yaw - 45 deg); nearest the world axes it jumps where the cap
+    passes +-45 deg. A reference that is not a plain object of the skill is refused."""
+    from scipy.spatial.transform import Rotation
+
+    from gtn_torch.errors import GtnInputError
+    from gtn_torch.skills.library import skill_frames
+    from gtn_torch.skills.spec import SkillSpec
+    from gtn_torch.state import State
+
+    def quat(deg):
+        return list(Rotation.from_euler("z", deg, degrees=True).as_quat(scalar_first=True))
+
+    turns = {}
+    for ref in (None, "peg"):
+        spec = SkillSpec("attach", ("cap", "peg"), object_symmetries=(("cap", "square_z"),), symmetry_reference=ref)
+        rel = []
+        for yaw in range(-80, 81, 2):
+            objects = {"cap": [0.4, 0, 0.4, *quat(yaw)], "peg": [0.5, 0.1, 0.1, *quat(40)]}
+            state = State([0.4, 0, 0.5, 1, 0, 0, 0], 1.0, objects)
+            f = skill_frames(state, spec).numpy()
+            r = Rotation.from_quat(f[2, 3:], scalar_first=True).inv() * Rotation.from_quat(f[1, 3:], scalar_first=True)
+            rel.append(r.as_euler("zyx", degrees=True)[0])
+        turns[ref] = rel
+    jumps = lambda rel: [i for i in range(1, len(rel)) if abs(rel[i] - rel[i - 1]) > 10]  # noqa: E731
+    assert max(abs(t) for t in turns["peg"]) <= 45 + 1e-6
+    assert len(jumps(turns["peg"])) == 1 and len(jumps(turns[None])) == 2
+    with pytest.raises(GtnInputError, match="symmetry_reference"):
+        SkillSpec("attach", ("cap", "peg"), object_symmetries=(("cap", "square_z"),), symmetry_reference="cap")
+
+
 def test_square_prism_frames_ignore_which_end_is_which():
     """All 8 orientations of a lying square prism (axis near +-y, any turn about it) and of a standing one
     give one frame; the lying one's canonical axis points to +y, the standing one's up."""

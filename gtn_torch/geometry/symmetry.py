@@ -18,7 +18,13 @@ import itertools
 import torch
 
 from gtn_torch.errors import GtnInputError
-from gtn_torch.geometry.quaternion import matrix_to_quat, quat_canonical, quat_multiply, quat_to_matrix
+from gtn_torch.geometry.quaternion import (
+    matrix_to_quat,
+    quat_canonical,
+    quat_conjugate,
+    quat_multiply,
+    quat_to_matrix,
+)
 
 #: Supported groups: the 24 rotations of a cube, the 4 quarter turns about the local z axis, and the 8
 #: rotations of a square prism (those and the half turns that swap its ends).
@@ -58,13 +64,22 @@ def _group_tables(group: str) -> tuple[torch.Tensor, torch.Tensor]:
     return G.transpose(-1, -2).contiguous(), matrix_to_quat(G)
 
 
-def canonical_symmetric_pose(pose: torch.Tensor, group: str) -> torch.Tensor:
+def canonical_symmetric_pose(pose: torch.Tensor, group: str, reference: torch.Tensor | None = None) -> torch.Tensor:
     """(..., 7) the same positions with the canonical orientation of ``group`` (``w >= 0``).
 
     Runs on every decision (features), so the group's matrices and quaternions are cached.
     ``square_prism``: first the end whose z axis points along :data:`PRISM_END_DIRECTION`, then the
     ``square_z`` canonical turn about that axis (local x nearest world x, module docstring).
+
+    ``reference`` (..., 4), optional: a frame's orientation (wxyz) that takes the world axes' place, so the
+    equivalent orientation nearest *that frame's* axes is chosen (``q_ref ⊗ canonical(q_ref^* ⊗ q)``): a
+    square cap's turn relative to the peg it goes onto is then within +-45 deg, the short way round.
     """
+    if reference is not None:
+        q_ref = reference / reference.norm(dim=-1, keepdim=True)
+        local = torch.cat([pose[..., :3], quat_multiply(quat_conjugate(q_ref), pose[..., 3:])], -1)
+        q = quat_multiply(q_ref, canonical_symmetric_pose(local, group)[..., 3:])
+        return torch.cat([pose[..., :3], quat_canonical(q)], -1)
     if group == "square_prism":
         z = quat_to_matrix(pose[..., 3:])[..., :, 2]
         toward = (z * torch.tensor(PRISM_END_DIRECTION, dtype=pose.dtype)).sum(-1, keepdim=True)

@@ -80,17 +80,19 @@ DEFAULT_RETRIEVAL: dict[str, Any] = {"vel_weight": 3.0, "rotation_control_cost":
 
 def skill_frames(state: State, spec: SkillSpec, goal: State | None = None) -> torch.Tensor:
     """(P, 7) the frames of ``spec`` in ``state`` and ``goal`` (:func:`frames_from_state`), symmetric
-    objects' orientations canonicalised (:func:`canonical_symmetric_pose`; ``spec.frame_symmetry_of``)."""
+    objects' orientations canonicalised (:func:`canonical_symmetric_pose`; ``spec.frame_symmetry_of``), nearest
+    the axes of ``spec.symmetry_reference``'s frame where the skill names one, else the world's."""
     frames = frames_from_state(state, spec, goal)
     symmetries = spec.frame_symmetry_of
     if symmetries:
         frames = frames.clone()
+        ref = None if spec.symmetry_reference is None else frames[1 + spec.objects.index(spec.symmetry_reference), 3:]
         for obj, group in symmetries.items():
             i = 1 + spec.objects.index(obj)
-            frames[i] = canonical_symmetric_pose(frames[i], group)
+            frames[i] = canonical_symmetric_pose(frames[i], group, ref)
             if obj in spec.goal_objects:
                 j = 1 + len(spec.objects) + spec.goal_objects.index(obj)
-                frames[j] = canonical_symmetric_pose(frames[j], group)
+                frames[j] = canonical_symmetric_pose(frames[j], group, ref)
     return frames
 
 

@@ -37,6 +37,11 @@ class SkillSpec:
             on where the part stands on its fixture): the branch feature's frames after ``objects``, not
             frames of the skill model (each frame of the model must be matched by the demonstrations'
             variation; a fixture the motion ignores only adds spread).
+        symmetry_reference: optional object (of ``objects``, without a symmetry) whose axes take the world
+            axes' place when this skill's symmetric frames are canonicalised: the equivalent orientation
+            nearest that frame is chosen, so the object's pose relative to it (a cap's turn relative to
+            the peg it goes onto) is one continuous quantity within +-45 deg instead of jumping by 90 deg
+            where the world-nearest choice flips.
     """
 
     name: str
@@ -47,6 +52,7 @@ class SkillSpec:
     goal_objects: tuple[str, ...] = ()
     frame_symmetries: tuple[tuple[str, str], ...] = ()
     context_objects: tuple[str, ...] = ()
+    symmetry_reference: str | None = None
 
     def __post_init__(self) -> None:
         if not self.branches:
@@ -74,6 +80,12 @@ class SkillSpec:
                         f"{list(self.objects)} and a symmetry of {list(SYMMETRY_GROUPS)}"
                     )
             object.__setattr__(self, field, sym)
+        ref = self.symmetry_reference
+        if ref is not None and (ref not in self.objects or ref in self.frame_symmetry_of):
+            raise GtnInputError(
+                f"skill {self.name!r}: symmetry_reference {ref!r} must be one of objects {list(self.objects)} "
+                f"without a symmetry"
+            )
 
     @property
     def frame_symmetry_of(self) -> dict[str, str]:

@@ -52,9 +52,10 @@ def skill_specs() -> dict[str, SkillSpec]:
             context_objects=("platform",),
         ),
         "re_orient": SkillSpec("re_orient", ("cap",), ("opening_left", "opening_right"), 21, cap),
-        "translate": SkillSpec("translate", ("cap", "platform"), ("default",), 16, cap),
-        "attach": SkillSpec("attach", ("cap", "peg"), ("default",), 18, cap),
-        "drop": SkillSpec("drop", ("cap", "pallet"), ("from_top", "from_side"), 17, cap),
+        # the cap's quarter turn is taken nearest the fixture it goes to: its turn there is the short one
+        "translate": SkillSpec("translate", ("cap", "platform"), ("default",), 16, cap, symmetry_reference="platform"),
+        "attach": SkillSpec("attach", ("cap", "peg"), ("default",), 18, cap, symmetry_reference="peg"),
+        "drop": SkillSpec("drop", ("cap", "pallet"), ("from_top", "from_side"), 17, cap, symmetry_reference="pallet"),
     }
 
 

@@ -43,18 +43,26 @@ def skill_specs() -> dict[str, SkillSpec]:
     approach paths near the bin walls); the box is a cube, so its frame is canonicalised.
     """
     box = (("box", "cube"),)
+    # the box's frame is the equivalent orientation nearest the fixture's axes (symmetry_reference): its
+    # pose relative to the fixture is then continuous whatever the fixture's yaw
     return {
         "pick_bin": SkillSpec(
-            "pick_bin", ("box", "source_bin"), ("centre", "wall_xp", "wall_xn", "wall_yp", "wall_yn"), 17, box
+            "pick_bin", ("box", "source_bin"), ("centre", "wall_xp", "wall_xn", "wall_yp", "wall_yn"), 17, box,
+            symmetry_reference="source_bin",
         ),
-        "scan": SkillSpec("scan", ("box", "scanner"), ("default",), 14, box),
+        "scan": SkillSpec("scan", ("box", "scanner"), ("default",), 14, box, symmetry_reference="scanner"),
         "press_shift": SkillSpec(
-            "press_shift", ("box", "source_bin"), tuple(f"corner_{c}" for c in CORNERS), 21, box
+            "press_shift", ("box", "source_bin"), tuple(f"corner_{c}" for c in CORNERS), 21, box,
+            symmetry_reference="source_bin",
         ),
-        "flip": SkillSpec("flip", ("box", "flip_station"), ("default",), 31, box),
-        "drop_bin": SkillSpec("drop_bin", ("box", "target_bin"), ("default",), 19, box),
+        "flip": SkillSpec("flip", ("box", "flip_station"), ("default",), 31, box, symmetry_reference="flip_station"),
+        "drop_bin": SkillSpec(
+            "drop_bin", ("box", "target_bin"), ("default",), 19, box, symmetry_reference="target_bin"
+        ),
         # The row slot comes from the task's goal: the box's goal pose is a frame of `sort`.
-        "sort": SkillSpec("sort", ("box", "sort_area"), ("default",), 16, box, goal_objects=("box",)),
+        "sort": SkillSpec(
+            "sort", ("box", "sort_area"), ("default",), 16, box, goal_objects=("box",), symmetry_reference="sort_area"
+        ),
     }
 
 
