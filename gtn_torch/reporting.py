@@ -72,8 +72,25 @@ def load_summaries(sweep_dir: str | Path) -> list[dict[str, Any]]:
             if key not in data:
                 raise GtnInputError(f"{p}: field {key!r} missing")
         data["_path"] = str(p)
+        data.setdefault("operator", operator_of(p.parent / "run_config.yaml"))
         out.append(data)
     return out
+
+
+def operator_of(run_config: Path) -> str | None:
+    """Who answered in a run, from its saved ``run_config.yaml``: the operator's class and its numeric
+    settings, e.g. ``"NoisyOperator(epsilon=0.05)"``; None without a readable file."""
+    import yaml
+
+    try:
+        op = (yaml.safe_load(run_config.read_text()) or {}).get("operator") or {}
+    except (OSError, yaml.YAMLError):
+        return None
+    if not isinstance(op, dict) or "_target_" not in op:
+        return None
+    settings = ", ".join(f"{k}={v}" for k, v in op.items() if not k.startswith("_") and k != "rng")
+    name = str(op["_target_"]).rsplit(".", 1)[-1]
+    return f"{name}({settings})" if settings else name
 
 
 def mean_ci(values: Sequence[float], level: float = 0.95) -> tuple[float, float, int]:
@@ -127,6 +144,7 @@ def results_entries(groups: dict[tuple[str, str], list[dict]]) -> list[dict[str,
                 "n_train": _one(runs, "n_train"),
                 "last_block": _one(runs, "last_block"),
                 "executor": _one(runs, "executor"),
+                "operator": _one(runs, "operator"),
                 "metrics": metrics,
                 "calibration": calibration(runs),
             }
