@@ -434,10 +434,9 @@ class EdgeFeature(FeatureExtractor):
         self.facts = FactEncoder(facts)
         self.fold = bool(fold)
         self.current_positions = bool(current_positions)
+        # the goal's chain over a node's objects (its chain / chain_dim / chain_blocks; the facts are ours)
         self._chain = RelativeFrameChain(
-            facts=facts,
             rotation=rotation,
-            objects_by_node=self.objects_by_node,
             object_symmetries=self.object_symmetries,
             chain_translation=chain_translation,
             fold=fold,
@@ -484,7 +483,7 @@ class EdgeFeature(FeatureExtractor):
         if self.fold:
             parts.append(fold_transform(to_goal, self.rotation).reshape(-1))
         parts += [torch.tensor([state.gripper], dtype=torch.float64), self.facts(state.facts)]
-        parts += [self._chain.chain(goal, objects), self._chain.facts(goal.facts)]
+        parts += [self._chain.chain(goal, objects), self.facts(goal.facts)]
         if self.current_positions:
             parts.append(pairwise_positions(cur, self.fold))
         return torch.cat(parts)
