@@ -326,6 +326,54 @@ def test_corrective_operator_fixes_confident_wrong_decisions():
     assert "attach" in coord.gtn.selector("pick").y
 
 
+class TwoWayDrop(ToyApp):
+    """The toy world with a ``drop`` of two branches (the expert always drops ``near``)."""
+
+    skills = {**ToyApp.skills, "drop": SkillSpec("drop", ("cap", "pallet"), ("near", "far"))}
+
+    def expert_decision(self, state, goal):
+        d = super().expert_decision(state, goal)
+        return ("drop", "near") if d is not None and d[0] == "drop" else d
+
+
+def test_a_branch_question_corrects_the_skill_it_is_asked_for(tmp_path):
+    """Asked for the branch of a confidently chosen but wrong skill, the operator names the right skill:
+    it is learned at the node (journaled as a correction), its branch is decided instead, and the wrong
+    skill's branch is not taught. An operator who only answers the question teaches the wrong branch."""
+    from gtn_torch.coordination import Journal
+    from gtn_torch.coordination.journal import read_journal
+
+    def taught(operator, journal=None):
+        app = TwoWayDrop()
+        coord = make_coordinator(app, operator(app), journal=journal)
+        for seed in range(3):  # pallet goals only: drop is the pick node's one successor
+            assert coord.run_instance(app.sample_instance(seed, to_peg=False)).success
+        chain = RelativeFrameChain(app.skills, facts=app.fact_schema)
+        coord.branch_selectors["drop"] = build_branch_selectors(app.skills, {}, chain)["drop"]  # untaught
+        return app, coord
+
+    app, coord = taught(SimulatedOperator, Journal(tmp_path))
+    r = coord.run_instance(app.sample_instance(7, to_peg=True, standing=True))
+    assert r.success and [s for s, _ in r.plan] == ["pick", "attach"]
+    at_pick = r.steps[1]
+    assert at_pick.node == "pick" and not at_pick.edge_queried and at_pick.skill_corrected and at_pick.skill_correct
+    assert r.confident_wrong_skills == 1 and r.skill_corrections == 1
+    assert r.human_inputs == r.network_queries + r.branch_queries + 1
+    assert coord.gtn.selector("pick").y[-1] == "attach" and ("pick", "attach") in coord.gtn.edge_list()
+    assert coord.branch_selectors["drop"].n_samples == 0
+    last = [rec for rec in read_journal(tmp_path / "journal.jsonl") if rec.get("human")][-1]
+    assert (last["kind"], last["node"], last["answer"]) == ("correct_skill", "pick", "attach")
+
+    class Literal(SimulatedOperator):
+        def reject_skill(self, skill, state, goal, candidates):
+            return None
+
+    app, coord = taught(Literal)
+    r = coord.run_instance(app.sample_instance(7, to_peg=True, standing=True))
+    assert not r.success and r.plan[1][0] == "drop" and r.skill_corrections == 0
+    assert coord.branch_selectors["drop"].n_samples == 1
+
+
 def test_noisy_operator_answers_are_counted():
     app = ToyApp()
     op = NoisyOperator(app, epsilon=0.5, rng=3)

@@ -375,6 +375,39 @@ def test_edge_feature_current_positions_and_fold():
         RelativeFrameChain(SKILLS, chain_translation="sideways")
 
 
+def test_edge_feature_skill_views_see_the_current_state_through_each_skill():
+    """``skill_views``: the start node's ``h`` ends with the current transforms of every skill's branch
+    chain, each pair once, checked against scipy's matrices (frame i in frame j, ``in_next``)."""
+    rng = np.random.default_rng(13)
+    s, g = rand_state(rng), rand_state(rng)
+    skills = {**SKILLS, "pick": SkillSpec("pick", ("cap",), ("a", "b"), context_objects=("peg",))}
+    base = EdgeFeature.for_skills(skills, facts=FACTS, chain_translation="in_next")
+    views = EdgeFeature.for_skills(skills, facts=FACTS, chain_translation="in_next", skill_views="start")
+    assert views.current_pairs == {"start": (("ee", "cap"), ("cap", "peg"))}  # pick's and attach's, once
+    h, h0 = views(s, "start", g), base(s, "start", g)
+    assert h.shape == (views.dim("start"),) == (base.dim("start") + 2 * 7,)
+    torch.testing.assert_close(h[: h0.numel()], h0)
+    poses = {"ee": s.ee_pose.tolist(), "cap": s.objects["cap"].tolist(), "peg": s.objects["peg"].tolist()}
+    for k, (a, b) in enumerate((("ee", "cap"), ("cap", "peg"))):
+        rel = np.linalg.inv(matrix(poses[b])) @ matrix(poses[a])  # frame a in frame b
+        got = h[h0.numel() + 7 * k : h0.numel() + 7 * (k + 1)].numpy()
+        np.testing.assert_allclose(got[:3], rel[:3, 3], atol=1e-12)
+        ref_q = (Rotation.from_matrix(matrix(poses[a])[:3, :3]).inv() * Rotation.from_matrix(matrix(poses[b])[:3, :3]))
+        xyzw = ref_q.as_quat()
+        wxyz = np.array([xyzw[3], *xyzw[:3]]) * (1 if xyzw[3] >= 0 else -1)
+        np.testing.assert_allclose(got[3:], wxyz, atol=1e-12)
+    # other nodes are unchanged; "all" gives every node the same pairs
+    torch.testing.assert_close(views(s, "attach", g), base(s, "attach", g))
+    every = EdgeFeature.for_skills(skills, facts=FACTS, skill_views="all", fold=True)
+    assert set(every.current_pairs) == {"pick", "attach", "start"}
+    assert every(s, "attach", g).shape == (every.dim("attach"),)
+    torch.testing.assert_close(extractor_from_config(views.config())(s, "start", g), h)
+    with pytest.raises(GtnInputError, match="skill_views"):
+        EdgeFeature.for_skills(skills, skill_views="first")
+    with pytest.raises(GtnInputError, match=r"current_pairs\['start'\]"):
+        EdgeFeature({"start": ("cap",)}, current_pairs={"start": [("cap", "tray")]})
+
+
 def _moved(state: State, obj: str, rng) -> State:
     d = state.to_dict()
     if obj == "ee":
@@ -398,6 +431,7 @@ EXTRACTOR_VARIANTS = [
     lambda: (RelativeFrameChain(SKILLS, facts=FACTS, rotation="logmap", fold=True), "attach", False),
     lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS), "attach", True),
     lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, current_positions=True), "start", True),
+    lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, skill_views="all"), "attach", True),
     lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, rotation="logmap", chain_translation="in_next"), "pick", True),
     lambda: (FullState(["cap", "peg"], facts=FACTS, with_goal=True), "pick", True),
 ]

@@ -12,6 +12,11 @@ Beyond the paper (algorithm.md §5, "known gap"):
   :meth:`Selector.novelty`) from every training feature;
 * correction channel: after a confident decision the operator's ``correct`` hook may override it;
   the override is learned like an answer and counted as a correction;
+* a branch question can correct the skill: asked for the branch of a confidently chosen skill, the
+  operator may say the skill itself is wrong (:meth:`Operator.reject_skill`), as a person shown "I will
+  pick the box; how?" says "no, shift it out of the corner first". The skill they name is learned at the
+  node (journaled as ``correct_skill``, counted as a correction) and its branch is decided next; the
+  wrong skill's branch is not taught;
 * counts kept apart: network / branch queries, corrections, confident-but-wrong decisions
   (against ``ground_truth`` when available), wrong operator answers.
 
@@ -103,6 +108,7 @@ class Decision:
     own_correct: bool | None = None  # the selector's own best choice vs the ground truth
     confirmations: int = 0  # extra questions asked to confirm a contradicting answer
     overrode: bool = False  # the operator's answer overrode a suggestion above the bound
+    rejected_skill: str | None = None  # asked for a branch, the operator named another skill instead
     decision_s: float = 0.0
     refit_s: float = 0.0
 
@@ -390,6 +396,11 @@ class Coordinator:
             decision.would_ask = True
             self.operator.notify("decision", **event, choice=choice, confidence=decision.confidence)
         else:
+            if kind == "branch" and ctx.get("skill_confident"):
+                other = self.operator.reject_skill(ctx["skill"], ctx["state"], ctx["goal"], probs)
+                if other is not None and other != ctx["skill"]:
+                    decision.rejected_skill = self._validate_skill(other)
+                    return decision
             self.operator.notify("query", **event)
             answer = self._ask(kind, ctx, probs)
             decision.queried = True
@@ -527,22 +538,19 @@ class Coordinator:
                 break
 
             # ---- ExUpBrs: branch of the chosen skill
-            spec = self.skills[skill]
-            bsel = self.branch_selectors[skill]
-            t0 = time.perf_counter()
-            if len(spec.branches) == 1:
-                bsel_used, x, bprobs = None, None, {spec.branches[0]: 1.0}
-            else:
-                x = state if bsel.needs_state else self.branch_feature(state, spec)
-                p = bsel.predict_proba(x)
-                bprobs = {b: float(p[bsel.classes.index(b)]) if b in bsel.classes else 0.0 for b in spec.branches}
-                bsel_used = bsel
-            feature_s = time.perf_counter() - t0
-            btruth = truth[1] if truth is not None and truth[0] == skill else None
-            branch_decision = self._decide(
-                "branch", bsel_used, bprobs, x, cfg.rho_branch, btruth, dict(ctx, skill=skill)
-            )
-            branch_decision.decision_s += feature_s
+            confident = edge.reason == "confident" and not edge.corrected
+            branch_decision = self._branch_step(skill, state, truth, dict(ctx, skill=skill, skill_confident=confident))
+            if branch_decision.rejected_skill is not None:
+                skill = branch_decision.rejected_skill
+                edge.choice, edge.corrected = skill, True
+                edge.correct = None if truth is None else skill == truth[0]
+                res.skill_corrections += 1
+                edge.refit_s += self._teach("correct_skill", dict(ctx, skill=None), skill, h, probs)
+                if skill == STOP:
+                    res.reason = "stop"
+                    res.steps.append(self._record(step, node, STOP, edge, None))
+                    break
+                branch_decision = self._branch_step(skill, state, truth, dict(ctx, skill=skill))
             self._count(res, branch_decision, "branch")
             branch = branch_decision.choice
 
@@ -567,6 +575,26 @@ class Coordinator:
         if self.journal is not None and learn and self.episodes_run % self.config.checkpoint_every == 0:
             self.checkpoint()
         return res
+
+    def _branch_step(
+        self, skill: str, state: State, truth: tuple[str, str] | None, ctx: dict[str, Any]
+    ) -> Decision:
+        """The branch decision for ``skill`` at ``state`` (ExUpBrs); one-branch skills have nothing to decide."""
+        spec = self.skills[skill]
+        bsel = self.branch_selectors[skill]
+        t0 = time.perf_counter()
+        if len(spec.branches) == 1:
+            bsel_used, x, bprobs = None, None, {spec.branches[0]: 1.0}
+        else:
+            x = state if bsel.needs_state else self.branch_feature(state, spec)
+            p = bsel.predict_proba(x)
+            bprobs = {b: float(p[bsel.classes.index(b)]) if b in bsel.classes else 0.0 for b in spec.branches}
+            bsel_used = bsel
+        feature_s = time.perf_counter() - t0
+        btruth = truth[1] if truth is not None and truth[0] == skill else None
+        decision = self._decide("branch", bsel_used, bprobs, x, self.config.rho_branch, btruth, ctx)
+        decision.decision_s += feature_s
+        return decision
 
     @staticmethod
     def _record(step: int, node: str, skill: str, edge: Decision, branch: Decision | None) -> StepRecord:

@@ -51,6 +51,14 @@ class Operator(abc.ABC):
         """Override a confident decision (``kind`` is ``"skill"`` or ``"branch"``); None keeps it."""
         return None
 
+    def reject_skill(
+        self, skill: str, state: State, goal: State, candidates: Mapping[str, float]
+    ) -> str | None:
+        """Asked for a branch of ``skill`` (chosen by the robot), name the skill (or ``"stop"``) that
+        should run instead, or None to answer the branch question. ``candidates``: the branch
+        probabilities. Default: None."""
+        return None
+
     def on_step(self, episode: int, step: int) -> None:  # noqa: B027 - optional hook
         """Told before each step (replay and terminal operators use it)."""
 
@@ -101,6 +109,11 @@ class SimulatedOperator(Operator):
         if candidates:
             return max(candidates, key=lambda k: candidates[k])
         return self.application.skills[skill].branches[0]
+
+    def reject_skill(self, skill: str, state: State, goal: State, candidates: Mapping[str, float]) -> str | None:
+        """The expert's next skill when it is not ``skill``."""
+        right = self.choose_skill(state, goal, {})
+        return right if right != skill else None
 
 
 class NoisyOperator(SimulatedOperator):

@@ -37,6 +37,11 @@ Beyond the paper, switchable (defaults reproduce the paper's features):
 * ``EdgeFeature(current_positions=True)``: ``h`` also holds the position of every frame of the node in
   every other one in the current state (:func:`pairwise_positions`, optionally folded), so a node with
   many objects (``start``) sees e.g. where the box sits inside the bin, not only where it must go.
+* ``EdgeFeature.for_skills(skill_views="start" | "all")``: ``h`` of the start node (or of every node)
+  also holds the current state as the skills' branch features see it: the transforms of every skill's
+  chain (``ee -> objects -> context_objects``), each pair once (``current_pairs``). Which skill comes
+  first can depend on where the workpiece sits in its fixture (a box in a corner of the bin is shifted
+  out before it is picked); the goal-relative ``h_tG`` does not say that, a skill's own frames do.
 """
 
 from __future__ import annotations
@@ -220,6 +225,32 @@ def _objects_of(
         raise GtnInputError(
             f"skill_or_node: unknown node {skill_or_node!r}; known nodes are {sorted(objects_by_node)}"
         ) from None
+
+
+def _node_name(skill_or_node: SkillSpec | str) -> str:
+    return skill_or_node.name if isinstance(skill_or_node, SkillSpec) else skill_or_node
+
+
+def _check_current_pairs(
+    pairs: Mapping[str, Sequence[Sequence[str]]] | None, objects_by_node: Mapping[str, Sequence[str]]
+) -> dict[str, tuple[tuple[str, str], ...]]:
+    """node -> ``(a, b)`` frame pairs (``"ee"`` or an object of some node), validated."""
+    known = {"ee", *(o for objs in objects_by_node.values() for o in objs)}
+    out: dict[str, tuple[tuple[str, str], ...]] = {}
+    for node, node_pairs in (pairs or {}).items():
+        if node not in objects_by_node:
+            raise GtnInputError(f"current_pairs: unknown node {node!r}; known nodes are {sorted(objects_by_node)}")
+        checked = []
+        for pair in node_pairs:
+            pair = tuple(str(f) for f in pair)
+            if len(pair) != 2 or pair[0] == pair[1] or not set(pair) <= known:
+                raise GtnInputError(
+                    f"current_pairs[{node!r}]: expected pairs of two different frames among {sorted(known)}, "
+                    f"got {list(pair)}"
+                )
+            checked.append(pair)
+        out[str(node)] = tuple(checked)
+    return out
 
 
 def _symmetries_of(skills: Mapping[str, SkillSpec]) -> dict[str, str]:
@@ -424,6 +455,7 @@ class EdgeFeature(FeatureExtractor):
         chain_translation: str = "in_prev",
         fold: bool = False,
         current_positions: bool = False,
+        current_pairs: Mapping[str, Sequence[Sequence[str]]] | None = None,
     ) -> None:
         self.object_symmetries = _check_symmetries(object_symmetries)
         if translation not in ("world", "body"):
@@ -442,6 +474,7 @@ class EdgeFeature(FeatureExtractor):
             fold=fold,
         )
         self.chain_translation = self._chain.chain_translation
+        self.current_pairs = _check_current_pairs(current_pairs, self.objects_by_node)
 
     @classmethod
     def for_skills(
@@ -449,17 +482,32 @@ class EdgeFeature(FeatureExtractor):
         skills: Mapping[str, SkillSpec],
         start_objects: Sequence[str] | None = None,
         canonical_symmetric: bool = False,
+        skill_views: str = "none",
         **kwargs: Any,
     ) -> EdgeFeature:
         """Objects per node from the skills; ``start`` gets ``start_objects`` (default: all objects);
-        ``canonical_symmetric`` adds the skills' ``object_symmetries`` to ``object_symmetries``."""
+        ``canonical_symmetric`` adds the skills' ``object_symmetries`` to ``object_symmetries``;
+        ``skill_views`` (``"none"`` | ``"start"`` | ``"all"``) gives those nodes ``current_pairs``: every
+        frame pair of the skills' branch chains, in skill order, each once (module docstring)."""
         if canonical_symmetric:
             kwargs["object_symmetries"] = {**_symmetries_of(skills), **dict(kwargs.get("object_symmetries") or {})}
         objects_by_node = {name: spec.objects for name, spec in skills.items()}
         if start_objects is None:
             start_objects = sorted({o for spec in skills.values() for o in spec.objects})
         objects_by_node["start"] = tuple(start_objects)
+        if skill_views not in ("none", "start", "all"):
+            raise GtnInputError(f"skill_views: expected 'none', 'start' or 'all', got {skill_views!r}")
+        if skill_views != "none":
+            pairs: list[tuple[str, str]] = []
+            for spec in skills.values():
+                frames = ("ee", *spec.branch_objects)
+                pairs += [p for p in zip(frames[:-1], frames[1:]) if p not in pairs]
+            nodes = ["start"] if skill_views == "start" else list(objects_by_node)
+            kwargs["current_pairs"] = {node: pairs for node in nodes}
         return cls(objects_by_node, **kwargs)
+
+    def _frame(self, state: State, name: str) -> torch.Tensor:
+        return state.ee_pose if name == "ee" else object_pose(state, name, self.object_symmetries)
 
     def _to_goal(self, pose_t: torch.Tensor, pose_g: torch.Tensor) -> torch.Tensor:
         if self.translation == "body":
@@ -486,13 +534,22 @@ class EdgeFeature(FeatureExtractor):
         parts += [self._chain.chain(goal, objects), self.facts(goal.facts)]
         if self.current_positions:
             parts.append(pairwise_positions(cur, self.fold))
+        pairs = self.current_pairs.get(_node_name(skill_or_node), ())
+        if pairs:
+            a = torch.stack([self._frame(state, i) for i, _ in pairs])
+            b = torch.stack([self._frame(state, j) for _, j in pairs])
+            t = chain_transform(a, b, self.rotation, self.chain_translation)  # (len(pairs), 3 + rot)
+            parts.append(t.reshape(-1))
+            if self.fold:
+                parts.append(fold_transform(t, self.rotation).reshape(-1))
         return torch.cat(parts)
 
     def dim(self, skill_or_node: SkillSpec | str) -> int:
         n = len(_objects_of(skill_or_node, self.objects_by_node))
         per = 3 + rotation_dim(self.rotation) + (6 if self.fold else 0)
         pairs = (n + 1) * n * 3 * (2 if self.fold else 1) if self.current_positions else 0
-        return (n + 1) * per + 1 + 2 * self.facts.dim + self._chain.chain_dim(n) + pairs
+        current = len(self.current_pairs.get(_node_name(skill_or_node), ())) * per
+        return (n + 1) * per + 1 + 2 * self.facts.dim + self._chain.chain_dim(n) + pairs + current
 
     def blocks(self, skill_or_node: SkillSpec | str) -> list[tuple[str, int]]:
         """``to_goal/{frame}/...`` (and ``.../fold``), ``gripper``, ``fact/...``, the goal's chain
@@ -508,6 +565,10 @@ class EdgeFeature(FeatureExtractor):
             out += [(f"pos/{p}", 3) for p in pairs]
             if self.fold:
                 out += [(f"pos_abs/{p}", 3) for p in pairs]
+        current = [f"now/{a}->{b}" for a, b in self.current_pairs.get(_node_name(skill_or_node), ())]
+        out += [blk for p in current for blk in _transform_blocks(p, self.rotation)]
+        if self.fold:
+            out += [(f"{p}/fold", 6) for p in current]
         return out
 
     def config(self) -> dict:
@@ -521,6 +582,7 @@ class EdgeFeature(FeatureExtractor):
             "chain_translation": self.chain_translation,
             "fold": self.fold,
             "current_positions": self.current_positions,
+            "current_pairs": {k: [list(p) for p in v] for k, v in self.current_pairs.items()},
         }
 
 
