@@ -89,6 +89,20 @@ def test_terminal_eof_and_quit_abort_cleanly():
         op.choose_skill(INST.initial, INST.goal, CANDS)
 
 
+def test_terminal_branch_question_can_name_another_skill():
+    """One prompt: a branch answers the question (kept for the coordinator's choose_branch, not asked
+    twice), a skill's name says the robot's skill is wrong; option numbers run branches, then skills."""
+    op, out = terminal("right\n")
+    assert op.reject_skill("pick", INST.initial, INST.goal, {"left": 0.5, "right": 0.5}) is None
+    assert op.choose_branch("pick", INST.initial, INST.goal, {}) == "right"
+    assert out.getvalue().count("Which branch of 'pick'?") == 1 and "if 'pick' is wrong" in out.getvalue()
+    listing = [ln.split()[1] for ln in option_lines(out.getvalue())]
+    assert listing == ["left", "right", *(k for k in APP.skills if k != "pick"), STOP]
+    op, _ = terminal("drop\nleft\n")
+    assert op.reject_skill("pick", INST.initial, INST.goal, {"left": 0.5, "right": 0.5}) == "drop"
+    assert op.choose_branch("pick", INST.initial, INST.goal, {}) == "left"  # nothing pending: asked
+
+
 def test_terminal_correction_channel():
     op, _ = terminal("\n")  # Enter keeps the confident decision
     assert op.correct("skill", INST.initial, INST.goal, "attach", CANDS) is None

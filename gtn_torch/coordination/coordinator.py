@@ -396,12 +396,12 @@ class Coordinator:
             decision.would_ask = True
             self.operator.notify("decision", **event, choice=choice, confidence=decision.confidence)
         else:
+            self.operator.notify("query", **event)
             if kind == "branch" and ctx.get("skill_confident"):
                 other = self.operator.reject_skill(ctx["skill"], ctx["state"], ctx["goal"], probs)
                 if other is not None and other != ctx["skill"]:
                     decision.rejected_skill = self._validate_skill(other)
                     return decision
-            self.operator.notify("query", **event)
             answer = self._ask(kind, ctx, probs)
             decision.queried = True
             bound = self.config.confirm_below

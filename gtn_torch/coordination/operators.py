@@ -226,7 +226,8 @@ class TerminalOperator(Operator):
     because of ``few_samples`` / ``novel``) is an override: it is announced and appended to
     ``overrides`` (and ``last_override`` says whether the latest answer was one), so a coordinator can
     count it as a correction. With ``confirm_confident=True`` confident decisions are shown too and may
-    be overridden (the correction channel); Enter keeps them.
+    be overridden (the correction channel); Enter keeps them. A branch question about a skill the robot
+    chose itself also lists the other skills: naming one says the skill is wrong (``reject_skill``).
 
     Args:
         skills: skill name -> SkillSpec (the valid skills and their branches).
@@ -259,6 +260,7 @@ class TerminalOperator(Operator):
         self._query: dict[str, Any] | None = None
         self.overrides: list[dict[str, Any]] = []
         self.last_override = False
+        self._pending_branch: tuple[str, str] | None = None  # (skill, branch) answered in reject_skill
         names = [*self.skills, STOP, *(b for spec in self.skills.values() for b in spec.branches)]
         self._width = max(len(n) for n in names) + 2
 
@@ -447,11 +449,29 @@ class TerminalOperator(Operator):
         return self._ask(question, state, goal, candidates, [*self.skills, STOP], sugg)
 
     def choose_branch(self, skill: str, state: State, goal: State, candidates: Mapping[str, float]) -> str:
+        pending, self._pending_branch = self._pending_branch, None
+        if pending is not None and pending[0] == skill:
+            return pending[1]
         sugg = max(candidates, key=lambda k: candidates[k]) if candidates else None
         branches = list(self.skills[skill].branches) if skill in self.skills else list(candidates)
         return self._ask(
             f"Which branch of {skill!r}?", state, goal, candidates, branches, sugg, kind="branch", skill=skill
         )
+
+    def reject_skill(self, skill: str, state: State, goal: State, candidates: Mapping[str, float]) -> str | None:
+        """One question: a branch of ``skill`` (kept for the ``choose_branch`` that follows), or another
+        skill (or ``stop``) when ``skill`` is wrong."""
+        sugg = max(candidates, key=lambda k: candidates[k]) if candidates else None
+        branches = list(self.skills[skill].branches) if skill in self.skills else list(candidates)
+        others = [k for k in self.skills if k != skill and k not in branches] + [STOP]
+        answer = self._ask(
+            f"Which branch of {skill!r}? (or name the skill to run instead, if {skill!r} is wrong)",
+            state, goal, candidates, branches + others, sugg, kind="branch", skill=skill,
+        )
+        if answer in branches:
+            self._pending_branch = (skill, answer)
+            return None
+        return answer
 
     def correct(self, kind, state, goal, decision, candidates, skill=None):
         if not self.confirm_confident:
