@@ -510,47 +510,23 @@ class Coordinator:
             truth = self._truth(state, goal)
             ctx = dict(phase=phase, episode=ep, step=step, node=node, state=state, goal=goal, learn=learn)
 
-            # ---- ExUpGtn: next skill
-            t0 = time.perf_counter()
-            probs, h = self.gtn.edge_probabilities(node, state, goal)
-            if h is None:
-                h = self.gtn.edge_feature(node, state, goal)
-            feature_s = time.perf_counter() - t0
-            edge = self._decide(
-                "skill",
-                self.gtn.selector(node),
-                probs,
-                h,
-                cfg.rho_edge,
-                None if truth is None else truth[0],
-                dict(ctx, skill=None),
-            )
-            edge.decision_s += feature_s
+            # ---- ExUpGtn: next skill, then ExUpBrs: its branch
+            edge, probs, h = self._edge_step(node, state, goal, truth, ctx)
             self._count(res, edge, "network")
-            skill = edge.choice
-            if skill is None:  # autonomous, at a node that never had a successor: nothing to act on
-                res.reason = "no_edges"
+            skill, branch_decision = edge.choice, None
+            if skill is not None and skill != STOP:
+                confident = edge.reason == "confident" and not edge.corrected
+                branch_decision = self._branch_step(skill, state, truth, ctx, skill_confident=confident)
+                if branch_decision.rejected_skill is not None:  # the branch question corrected the skill
+                    skill = edge.choice = branch_decision.rejected_skill
+                    edge.corrected, edge.correct = True, None if truth is None else skill == truth[0]
+                    res.skill_corrections += 1
+                    edge.refit_s += self._teach("correct_skill", dict(ctx, skill=None), skill, h, probs)
+                    branch_decision = None if skill == STOP else self._branch_step(skill, state, truth, ctx)
+            if skill is None or skill == STOP:  # None: autonomous, at a node that never had a successor
+                res.reason = "no_edges" if skill is None else "stop"
                 res.steps.append(self._record(step, node, STOP, edge, None))
                 break
-            if skill == STOP:
-                res.reason = "stop"
-                res.steps.append(self._record(step, node, STOP, edge, None))
-                break
-
-            # ---- ExUpBrs: branch of the chosen skill
-            confident = edge.reason == "confident" and not edge.corrected
-            branch_decision = self._branch_step(skill, state, truth, dict(ctx, skill=skill, skill_confident=confident))
-            if branch_decision.rejected_skill is not None:
-                skill = branch_decision.rejected_skill
-                edge.choice, edge.corrected = skill, True
-                edge.correct = None if truth is None else skill == truth[0]
-                res.skill_corrections += 1
-                edge.refit_s += self._teach("correct_skill", dict(ctx, skill=None), skill, h, probs)
-                if skill == STOP:
-                    res.reason = "stop"
-                    res.steps.append(self._record(step, node, STOP, edge, None))
-                    break
-                branch_decision = self._branch_step(skill, state, truth, dict(ctx, skill=skill))
             self._count(res, branch_decision, "branch")
             branch = branch_decision.choice
 
@@ -576,10 +552,32 @@ class Coordinator:
             self.checkpoint()
         return res
 
+    def _edge_step(
+        self, node: str, state: State, goal: State, truth: tuple[str, str] | None, ctx: dict[str, Any]
+    ) -> tuple[Decision, dict[str, float], Any]:
+        """The next-skill decision at ``node`` (ExUpGtn); also returns the candidates and the feature ``h``."""
+        t0 = time.perf_counter()
+        probs, h = self.gtn.edge_probabilities(node, state, goal)
+        if h is None:
+            h = self.gtn.edge_feature(node, state, goal)
+        feature_s = time.perf_counter() - t0
+        truth_skill = None if truth is None else truth[0]
+        decision = self._decide(
+            "skill", self.gtn.selector(node), probs, h, self.config.rho_edge, truth_skill, dict(ctx, skill=None)
+        )
+        decision.decision_s += feature_s
+        return decision, probs, h
+
     def _branch_step(
-        self, skill: str, state: State, truth: tuple[str, str] | None, ctx: dict[str, Any]
+        self,
+        skill: str,
+        state: State,
+        truth: tuple[str, str] | None,
+        ctx: dict[str, Any],
+        skill_confident: bool = False,
     ) -> Decision:
-        """The branch decision for ``skill`` at ``state`` (ExUpBrs); one-branch skills have nothing to decide."""
+        """The branch decision for ``skill`` at ``state`` (ExUpBrs); one-branch skills have nothing to decide.
+        ``skill_confident``: the robot chose ``skill`` itself, so a branch question may correct it."""
         spec = self.skills[skill]
         bsel = self.branch_selectors[skill]
         t0 = time.perf_counter()
@@ -592,6 +590,7 @@ class Coordinator:
             bsel_used = bsel
         feature_s = time.perf_counter() - t0
         btruth = truth[1] if truth is not None and truth[0] == skill else None
+        ctx = dict(ctx, skill=skill, skill_confident=skill_confident)
         decision = self._decide("branch", bsel_used, bprobs, x, self.config.rho_branch, btruth, ctx)
         decision.decision_s += feature_s
         return decision
