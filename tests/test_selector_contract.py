@@ -23,7 +23,7 @@ from gtn_torch.selectors import (
     reliability_bins,
     selector_from_state,
 )
-from gtn_torch.selectors.bayesian import logistic_hessian
+from gtn_torch.selectors.bayesian import logistic_hessian, newton_map_logistic, posterior_covariance
 
 
 def data(seed: int = 0, n: int = 24, d: int = 5, K: int = 3):
@@ -223,6 +223,64 @@ def test_laplace_covariance_is_the_inverse_autograd_hessian():
         H = torch.autograd.functional.hessian(neg_log_post, sel.W[r])
         torch.testing.assert_close(logistic_hessian(Z, sel.W[r : r + 1], prec)[0], H)
         torch.testing.assert_close(sel.cov[r], torch.linalg.inv(H))
+
+
+def test_wide_features_take_the_woodbury_form_and_agree():
+    """Fewer samples than coordinates (the start node's edge feature): the n x n form's MAP weights match
+    scikit-learn with the same prior and its covariance is the inverse autograd Hessian; both forms agree
+    on a tall problem too."""
+    X, y, _ = data(4, n=9, d=40)
+    sel = BayesianLogisticSelector(blocks=[["a", 20], ["b", 20]]).fit(X, y)
+    Z, prec = _design(sel), _prec(sel)
+    assert Z.shape[0] < Z.shape[1]
+    for r, c in enumerate(sel.fit_classes):
+        t = np.array([yi == c for yi in y], dtype=float)
+        Zs = Z.numpy() / np.sqrt(prec.numpy())
+        clf = LogisticRegression(C=1.0, fit_intercept=False, tol=1e-12, max_iter=100_000).fit(Zs, t)
+        np.testing.assert_allclose(sel.W[r].numpy(), clf.coef_[0] / np.sqrt(prec.numpy()), atol=1e-5)
+
+        def neg_log_post(w, t=torch.tensor(t)):
+            return torch.nn.functional.binary_cross_entropy_with_logits(Z @ w, t, reduction="sum") + 0.5 * (
+                prec * w**2
+            ).sum()
+
+        H = torch.autograd.functional.hessian(neg_log_post, sel.W[r])
+        torch.testing.assert_close(sel.cov[r], torch.linalg.inv(H))
+    for n, d in ((9, 40), (40, 6)):
+        X, y, _ = data(5, n=n, d=d)
+        Z = torch.cat([torch.tensor(X), torch.ones(n, 1, dtype=torch.float64)], 1)
+        T = torch.tensor([[float(yi == c) for yi in y] for c in ("c0", "c1", "c2")])
+        prec = torch.linspace(0.3, 3.0, d + 1, dtype=torch.float64)
+        W = {dual: newton_map_logistic(Z, T, prec, dual=dual) for dual in (False, True)}
+        torch.testing.assert_close(W[True], W[False], rtol=1e-9, atol=1e-9)
+        torch.testing.assert_close(
+            posterior_covariance(Z, W[False], prec, dual=True), posterior_covariance(Z, W[False], prec, dual=False)
+        )
+
+
+def test_a_block_constant_over_the_samples_keeps_its_prior():
+    """ARD has no evidence on a block that never varied (MacKay's update is 0 / 0 there): it keeps its prior
+    precision, whichever form solved the fit, so the confidence at a state where that block differs does
+    not hinge on rounding."""
+    X, y, _ = data(6, n=4, d=30)
+    X[:, 10:20] = 0.25  # constant over the samples
+    x = X[0].copy()
+    x[10:20] = 0.5
+    blocks = [["a", 10], ["constant", 10], ["b", 10]]
+    out = {}
+    for dual in (False, True):
+        import gtn_torch.selectors.bayesian as bayesian
+
+        original, bayesian._use_dual = bayesian._use_dual, (lambda Z, _d, dual=dual: dual)
+        try:
+            sel = BayesianLogisticSelector(blocks=blocks, scaled_prior=True).fit(X, y)
+            out[dual] = (sel.alpha.clone(), sel.predict_proba(x))
+        finally:
+            bayesian._use_dual = original
+        D = float((sel._standardise(torch.tensor(X))[:, :-1] ** 2).sum(1).mean().clamp_min(1.0))
+        assert float(sel.alpha[1]) == pytest.approx(sel.prior_precision * D, rel=1e-12)
+    torch.testing.assert_close(out[True][0], out[False][0])
+    torch.testing.assert_close(out[True][1], out[False][1])
 
 
 @pytest.mark.parametrize("combine", ["odds", "ovr"])

@@ -48,7 +48,12 @@ classes they are set by MacKay's evidence fixed point ``alpha_b = gamma_b / ||w_
 ``gamma_b = sum_{r, j in b} (1 - alpha_b (H_r^-1)_jj)`` over the taught rows, clipped to ``alpha_bounds``,
 alternating with the Laplace fit (``ard_iters``): blocks that do not separate the classes get a tight prior
 and stop driving the decision (and its uncertainty), so a few answers per node generalise over the frames
-that do not matter. :meth:`explain` gives each block's contribution to a decision.
+that do not matter. A block constant over the samples has no evidence either way (``gamma_b = 0``,
+``w_b = 0``) and keeps its prior. :meth:`explain` gives each block's contribution to a decision.
+
+**Fewer samples than coordinates.** The Newton steps and the covariance use Woodbury's n x n form when
+``n < D`` (:func:`posterior_covariance`): at the start node's 262 coordinates a refit is 6-9 times faster
+(``benchmarks/selector_refit.py``), with the same weights to 1e-14.
 """
 
 from __future__ import annotations
@@ -249,14 +254,15 @@ class BayesianLogisticSelector(Selector):
         n_blocks = int(blk.max()) + 1 if d else 0
         # the prior's scale D (module docstring): the mean squared norm of the standardised features
         D = float(Z[:, :d].pow(2).sum(1).mean().clamp_min(1.0)) if (self.scaled_prior and d) else 1.0
-        alpha = torch.full((n_blocks,), self.prior_precision * D, dtype=torch.float64)
+        alpha0 = torch.full((n_blocks,), self.prior_precision * D, dtype=torch.float64)
+        alpha = alpha0.clone()
         lo, hi = self.alpha_bounds[0], self.alpha_bounds[1] * D
         W = torch.zeros(T.shape[0], d + 1, dtype=torch.float64)
         iters = self.ard_iters if (self.ard and len(present) >= 2 and d) else 0
         for it in range(iters + 1):
             prec = torch.cat([alpha[blk], torch.tensor([self.intercept_precision], dtype=torch.float64)])
             W = newton_map_logistic(Z, T, prec, self.max_iter, self.tol, W)
-            cov = torch.cholesky_inverse(torch.linalg.cholesky(logistic_hessian(Z, W, prec)))  # (R, D, D)
+            cov = posterior_covariance(Z, W, prec)  # (R, D, D)
             if it == iters:
                 break
             # MacKay's evidence fixed point per block, over the taught rows
@@ -265,6 +271,10 @@ class BayesianLogisticSelector(Selector):
             g = torch.zeros(n_blocks, dtype=torch.float64).index_add_(0, blk, gamma.sum(0))
             w2 = torch.zeros(n_blocks, dtype=torch.float64).index_add_(0, blk, W[:K, :d].pow(2).sum(0))
             new = (g.clamp_min(0.0) / w2.clamp_min(1e-300)).clamp(lo, hi)
+            # a block the data do not inform (constant over the samples: gamma = 0 and w = 0, the update 0 / 0)
+            # keeps its prior; rounding would otherwise throw it to either bound
+            uninformed = g <= 1e-8 * K * torch.bincount(blk, minlength=n_blocks)
+            new = torch.where(uninformed, alpha0, new)
             if torch.allclose(new, alpha, rtol=1e-3):
                 alpha = new
                 break
@@ -386,9 +396,45 @@ def logistic_hessian(Z: torch.Tensor, W: torch.Tensor, prec: torch.Tensor) -> to
     return (Z.T[None] * (p * (1.0 - p))[:, None, :]) @ Z + torch.diag(prec)
 
 
+def _use_dual(Z: torch.Tensor, dual: bool | None) -> bool:
+    """The n x n (Woodbury) form pays when there are fewer samples than coordinates."""
+    return Z.shape[0] < Z.shape[1] if dual is None else bool(dual)
+
+
+def _dual_factors(Z: torch.Tensor, W: torch.Tensor, prec: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``B = S^(1/2) Z P^-1`` (R, n, D) and the Cholesky factor of ``I + S^(1/2) Z P^-1 Z^T S^(1/2)``
+    (R, n, n), ``S = diag(p (1 - p))``, ``P = diag(prec)``: by Woodbury ``H^-1 = P^-1 - B^T A^-1 B``."""
+    p = torch.sigmoid(W @ Z.T)  # (R, n)
+    B = (p * (1.0 - p)).sqrt()[:, :, None] * (Z / prec)[None]  # (R, n, D)
+    U = (p * (1.0 - p)).sqrt()[:, :, None] * Z[None]
+    A = U @ B.transpose(1, 2) + torch.eye(Z.shape[0], dtype=Z.dtype)
+    return B, torch.linalg.cholesky(A)
+
+
+def posterior_covariance(
+    Z: torch.Tensor, W: torch.Tensor, prec: torch.Tensor, dual: bool | None = None
+) -> torch.Tensor:
+    """(R, D, D) Laplace covariances ``H^-1`` (:func:`logistic_hessian`); ``dual`` (default: when
+    ``n < D``) takes Woodbury's n x n form, O(n D^2) instead of O(D^3)."""
+    if not _use_dual(Z, dual):
+        return torch.cholesky_inverse(torch.linalg.cholesky(logistic_hessian(Z, W, prec)))
+    B, L = _dual_factors(Z, W, prec)
+    C = torch.linalg.solve_triangular(L, B, upper=False)  # (R, n, D): L^-1 B
+    return torch.diag(1.0 / prec) - C.transpose(1, 2) @ C
+
+
+def _newton_step(Z: torch.Tensor, W: torch.Tensor, prec: torch.Tensor, grad: torch.Tensor, dual: bool) -> torch.Tensor:
+    """(R, D) ``H^-1 grad`` per row."""
+    if not dual:
+        return torch.cholesky_solve(grad.unsqueeze(-1), torch.linalg.cholesky(logistic_hessian(Z, W, prec))).squeeze(-1)
+    B, L = _dual_factors(Z, W, prec)
+    inner = torch.cholesky_solve((B @ grad.unsqueeze(-1)), L)  # (R, n, 1): A^-1 B g
+    return grad / prec - (B.transpose(1, 2) @ inner).squeeze(-1)
+
+
 def newton_map_logistic(
     Z: torch.Tensor, T: torch.Tensor, prec: torch.Tensor, max_iter: int = 100, tol: float = 1e-9,
-    W0: torch.Tensor | None = None,
+    W0: torch.Tensor | None = None, dual: bool | None = None,
 ) -> torch.Tensor:
     """MAP weights of R independent logistic regressions with Gaussian priors ``N(0, diag(1 / prec))``.
 
@@ -397,10 +443,12 @@ def newton_map_logistic(
         T: (R, n) 0/1 targets.
         prec: (D,) prior precisions (all > 0, so the problem is strictly convex).
         W0: (R, D) start.
+        dual: solve the Newton steps in Woodbury's n x n form (default: when ``n < D``).
     Returns:
         (R, D) minimisers (damped Newton; stops when the max abs gradient < ``tol``).
     """
     R, D = T.shape[0], Z.shape[1]
+    dual = _use_dual(Z, dual)
     W = torch.zeros(R, D, dtype=Z.dtype) if W0 is None or W0.shape != (R, D) else W0.clone()
     f = _objective(Z, T, W, prec)
     for _ in range(max_iter):
@@ -408,7 +456,6 @@ def newton_map_logistic(
         grad = (p - T) @ Z + prec * W
         if float(grad.abs().max()) < tol:
             break
-        step = torch.cholesky_solve(grad.unsqueeze(-1), torch.linalg.cholesky(logistic_hessian(Z, W, prec)))
-        step = step.squeeze(-1)
+        step = _newton_step(Z, W, prec, grad, dual)
         W, f = backtracking_step(lambda V: _objective(Z, T, V, prec), W, step, f)
     return W
