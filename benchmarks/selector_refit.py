@@ -32,7 +32,9 @@ def node_data(seed: int, n: int, d: int) -> tuple[np.ndarray, list[str], list[li
     return X, [f"c{k}" for k in labels], blocks
 
 
-def timed_refit(X: np.ndarray, y: list[str], blocks: list[list], dual: bool, repeats: int) -> tuple[float, float, torch.Tensor]:
+def timed_refit(
+    X: np.ndarray, y: list[str], blocks: list[list], dual: bool, repeats: int
+) -> tuple[float, float, torch.Tensor]:
     """Median refit and decision ms of an edge selector (the configs' settings) taught ``(X, y)``."""
     original = bayesian._use_dual
     bayesian._use_dual = lambda Z, _dual: dual  # the benchmark's switch between the two forms

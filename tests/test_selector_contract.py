@@ -238,8 +238,9 @@ def test_wide_features_take_the_woodbury_form_and_agree():
         Zs = Z.numpy() / np.sqrt(prec.numpy())
         clf = LogisticRegression(C=1.0, fit_intercept=False, tol=1e-12, max_iter=100_000).fit(Zs, t)
         np.testing.assert_allclose(sel.W[r].numpy(), clf.coef_[0] / np.sqrt(prec.numpy()), atol=1e-5)
+        target = torch.tensor(t)
 
-        def neg_log_post(w, t=torch.tensor(t)):
+        def neg_log_post(w, t=target):
             return torch.nn.functional.binary_cross_entropy_with_logits(Z @ w, t, reduction="sum") + 0.5 * (
                 prec * w**2
             ).sum()
