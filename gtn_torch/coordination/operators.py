@@ -118,7 +118,9 @@ class SimulatedOperator(Operator):
 
 class NoisyOperator(SimulatedOperator):
     """Expert answers, each replaced with probability ``epsilon`` by a uniformly drawn wrong option
-    (another skill or ``stop``; another branch of the skill)."""
+    (another skill or ``stop``; another branch of the skill). A branch question about a skill the robot
+    chose is two answers here (:meth:`reject_skill` asks :meth:`choose_skill` first), each with its own
+    slip: a right skill may be rejected for a wrong one."""
 
     def __init__(self, application: Any, epsilon: float, rng: random.Random | int | None = None) -> None:
         super().__init__(application)
