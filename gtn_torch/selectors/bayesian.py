@@ -52,7 +52,7 @@ that do not matter. A block constant over the samples has no evidence either way
 ``w_b = 0``) and keeps its prior. :meth:`explain` gives each block's contribution to a decision.
 
 **Fewer samples than coordinates.** The Newton steps and the covariance use Woodbury's n x n form when
-``n < D`` (:func:`posterior_covariance`): at the start node's 262 coordinates a refit is 6-9 times faster
+``n < D`` (:func:`posterior_covariance`): at the start node's 262 coordinates a refit is 5-8 times faster
 (``benchmarks/selector_refit.py``), with the same weights to 1e-14.
 """
 
