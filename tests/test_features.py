@@ -16,6 +16,7 @@ from gtn_torch.features import (
     extractor_from_config,
     relative_pose,
 )
+from gtn_torch.features.factories import full_state
 from gtn_torch.skills.spec import SkillSpec
 from gtn_torch.state import State
 
@@ -406,6 +407,21 @@ def test_edge_feature_skill_views_see_the_current_state_through_each_skill():
         EdgeFeature.for_skills(skills, skill_views="first")
     with pytest.raises(GtnInputError, match=r"current_pairs\['start'\]"):
         EdgeFeature({"start": ("cap",)}, current_pairs={"start": [("cap", "tray")]})
+
+
+def test_a_context_only_object_is_a_start_object_and_a_full_state_object():
+    """An object only a branch feature names (``context_objects``, moved by no skill) is among the start
+    node's objects and the world state's, so ``skill_views`` can name it; its transform matches scipy's."""
+    rng = np.random.default_rng(14)
+    s, g = rand_state(rng), rand_state(rng)
+    skills = {"pick": SkillSpec("pick", ("cap",), ("a", "b"), context_objects=("pallet",))}
+    edge = EdgeFeature.for_skills(skills, facts=FACTS, chain_translation="in_next", skill_views="start")
+    assert edge.objects_by_node["start"] == ("cap", "pallet")
+    assert edge.current_pairs["start"] == (("ee", "cap"), ("cap", "pallet"))
+    h = edge(s, "start", g)
+    rel = np.linalg.inv(matrix(s.objects["pallet"].tolist())) @ matrix(s.objects["cap"].tolist())
+    np.testing.assert_allclose(h[-7:-4].numpy(), rel[:3, 3], atol=1e-12)
+    assert full_state(skills).objects == ("cap", "pallet")
 
 
 def _moved(state: State, obj: str, rng) -> State:

@@ -227,6 +227,11 @@ def _objects_of(
         ) from None
 
 
+def all_objects(skills: Mapping[str, SkillSpec]) -> list[str]:
+    """Every object a skill's frames name (``objects`` and ``context_objects``), sorted."""
+    return sorted({o for spec in skills.values() for o in spec.branch_objects})
+
+
 def _node_name(skill_or_node: SkillSpec | str) -> str:
     return skill_or_node.name if isinstance(skill_or_node, SkillSpec) else skill_or_node
 
@@ -485,16 +490,14 @@ class EdgeFeature(FeatureExtractor):
         skill_views: str = "none",
         **kwargs: Any,
     ) -> EdgeFeature:
-        """Objects per node from the skills; ``start`` gets ``start_objects`` (default: all objects);
+        """Objects per node from the skills; ``start`` gets ``start_objects`` (default: :func:`all_objects`);
         ``canonical_symmetric`` adds the skills' ``object_symmetries`` to ``object_symmetries``;
         ``skill_views`` (``"none"`` | ``"start"`` | ``"all"``) gives those nodes ``current_pairs``: every
         frame pair of the skills' branch chains, in skill order, each once (module docstring)."""
         if canonical_symmetric:
             kwargs["object_symmetries"] = {**_symmetries_of(skills), **dict(kwargs.get("object_symmetries") or {})}
         objects_by_node = {name: spec.objects for name, spec in skills.items()}
-        if start_objects is None:
-            start_objects = sorted({o for spec in skills.values() for o in spec.objects})
-        objects_by_node["start"] = tuple(start_objects)
+        objects_by_node["start"] = tuple(all_objects(skills) if start_objects is None else start_objects)
         if skill_views not in ("none", "start", "all"):
             raise GtnInputError(f"skill_views: expected 'none', 'start' or 'all', got {skill_views!r}")
         if skill_views != "none":
@@ -523,9 +526,8 @@ class EdgeFeature(FeatureExtractor):
             raise GtnInputError("goal: EdgeFeature needs the goal state, got None")
         goal = _check_state(goal, "goal")
         objects = _objects_of(skill_or_node, self.objects_by_node)
-        sym = self.object_symmetries
-        cur = torch.stack([state.ee_pose] + [object_pose(state, o, sym) for o in objects])  # (1+n, 7)
-        tgt = torch.stack([goal.ee_pose] + [object_pose(goal, o, sym) for o in objects])
+        cur = torch.stack([self._frame(state, o) for o in ("ee", *objects)])  # (1+n, 7)
+        tgt = torch.stack([self._frame(goal, o) for o in ("ee", *objects)])
         to_goal = self._to_goal(cur, tgt)  # (1+n, 3 + rot)
         parts = [to_goal.reshape(-1)]
         if self.fold:
@@ -536,8 +538,9 @@ class EdgeFeature(FeatureExtractor):
             parts.append(pairwise_positions(cur, self.fold))
         pairs = self.current_pairs.get(_node_name(skill_or_node), ())
         if pairs:
-            a = torch.stack([self._frame(state, i) for i, _ in pairs])
-            b = torch.stack([self._frame(state, j) for _, j in pairs])
+            frames = {f: self._frame(state, f) for pair in pairs for f in pair}  # each frame once
+            a = torch.stack([frames[i] for i, _ in pairs])
+            b = torch.stack([frames[j] for _, j in pairs])
             t = chain_transform(a, b, self.rotation, self.chain_translation)  # (len(pairs), 3 + rot)
             parts.append(t.reshape(-1))
             if self.fold:

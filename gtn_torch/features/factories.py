@@ -9,12 +9,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from gtn_torch.features.extractors import EdgeFeature, FeatureExtractor, FullState, RelativeFrameChain
+from gtn_torch.features.extractors import EdgeFeature, FeatureExtractor, FullState, RelativeFrameChain, all_objects
 from gtn_torch.skills.spec import SkillSpec
-
-
-def _all_objects(skills: Mapping[str, SkillSpec]) -> list[str]:
-    return sorted({o for spec in skills.values() for o in spec.objects})
 
 
 def relative_frame_chain(
@@ -35,4 +31,4 @@ def full_state(
     skills: Mapping[str, SkillSpec], facts: Mapping[str, Any] | None = None, with_goal: bool = False, **kwargs: Any
 ) -> FeatureExtractor:
     """World-frame state of the robot and every object of the application (the FUL ablation)."""
-    return FullState(_all_objects(skills), facts=facts, with_goal=with_goal, **kwargs)
+    return FullState(all_objects(skills), facts=facts, with_goal=with_goal, **kwargs)

@@ -405,8 +405,8 @@ def _dual_factors(Z: torch.Tensor, W: torch.Tensor, prec: torch.Tensor) -> tuple
     """``B = S^(1/2) Z P^-1`` (R, n, D) and the Cholesky factor of ``I + S^(1/2) Z P^-1 Z^T S^(1/2)``
     (R, n, n), ``S = diag(p (1 - p))``, ``P = diag(prec)``: by Woodbury ``H^-1 = P^-1 - B^T A^-1 B``."""
     p = torch.sigmoid(W @ Z.T)  # (R, n)
-    B = (p * (1.0 - p)).sqrt()[:, :, None] * (Z / prec)[None]  # (R, n, D)
-    U = (p * (1.0 - p)).sqrt()[:, :, None] * Z[None]
+    U = (p * (1.0 - p)).sqrt()[:, :, None] * Z[None]  # (R, n, D): S^(1/2) Z
+    B = U / prec
     A = U @ B.transpose(1, 2) + torch.eye(Z.shape[0], dtype=Z.dtype)
     return B, torch.linalg.cholesky(A)
 
