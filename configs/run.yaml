@@ -32,6 +32,9 @@ coordinator:
   min_samples: 0
   novelty_threshold: null  # beyond the paper, for selectors that cannot tell (3.0 with logistic selectors)
   confirm_below: null      # beyond the paper: re-ask an answer the data contradict (p below this)
+  ask_when_no_progress: true  # beyond the paper: a confident choice that would repeat a try from the same scene asks
+  same_scene_m: 0.02       # ... the same scene: every object within this distance (m) and angle (rad) of its pose then
+  same_scene_rad: 0.25
   checkpoint_every: 1
 
 loop:

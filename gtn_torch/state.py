@@ -14,6 +14,7 @@ from collections.abc import Mapping
 import torch
 
 from gtn_torch.errors import GtnInputError
+from gtn_torch.geometry.quaternion import quat_angle
 
 Fact = bool | int | float | str
 
@@ -83,6 +84,23 @@ class State:
             return self.objects[name]
         except KeyError:
             raise GtnInputError(f"state has no object {name!r}; it has {sorted(self.objects)}") from None
+
+    def same_scene(self, other: State, position_tol: float, rotation_tol: float) -> bool:
+        """Whether ``other`` shows the same scene: the same facts, the gripper on the same side of
+        half-closed, and every object within ``position_tol`` (m) and ``rotation_tol`` (rad) of its pose
+        here. The arm's pose is not compared: a skill that failed leaves the objects, not the hand, where
+        they were."""
+        if self.facts != other.facts or self.objects.keys() != other.objects.keys():
+            return False
+        if (self.gripper > 0.5) != (other.gripper > 0.5):
+            return False
+        if not self.objects:
+            return True
+        names = sorted(self.objects)
+        a = torch.stack([self.objects[n] for n in names])
+        b = torch.stack([other.objects[n] for n in names])
+        near = (a[:, :3] - b[:, :3]).norm(dim=-1) <= position_tol
+        return bool((near & (quat_angle(a[:, 3:], b[:, 3:]) <= rotation_tol)).all())
 
     def robot_vector(self) -> torch.Tensor:
         """(8,) ``[x, y, z, qw, qx, qy, qz, gripper]``: the skill models' observation of the robot."""

@@ -27,6 +27,7 @@ from gtn_torch.coordination import (
     SimulatedOperator,
     build_branch_selectors,
 )
+from gtn_torch.errors import GtnInputError
 from gtn_torch.features import EdgeFeature, RelativeFrameChain
 from gtn_torch.skills.spec import SkillSpec
 from gtn_torch.state import State
@@ -494,3 +495,90 @@ def test_a_contradicting_answer_is_asked_again_and_the_majority_learned():
 def _start(app: ToyApp, seed: int):
     inst = app.sample_instance(seed)
     return inst.initial, inst.goal
+
+
+class StillMiss(ToyApp):
+    """The toy world where a pick on the wrong side leaves everything, the hand too, as it was."""
+
+    def execute(self, skill, branch, state, goal=None):
+        if skill == "pick" and state.gripper == 0.0 and (skill, branch) != self.expert_decision(state, goal):
+            return ExecutionOutcome(state, tracking_rmse_m=0.0, duration_s=1.0)
+        return super().execute(skill, branch, state, goal)
+
+
+def test_a_confident_choice_that_made_no_progress_asks():
+    """A pick selector taught the wrong side (swapped demos) is confidently wrong: the miss leaves the scene
+    as it was and, without the rule, the robot picks the same way to the step limit with no branch question.
+    With ``ask_when_no_progress`` the repeat from the same node and scene asks for the branch (reason
+    ``no_progress``), the operator's answer is learned and the task solved; a frozen autonomous run only
+    counts it as a would-ask."""
+    app = StillMiss()
+    inst = app.sample_instance(0, to_peg=False, standing=False)
+    swapped = {"left": "right", "right": "left"}
+
+    def confused(config):
+        coord = make_coordinator(app, SimulatedOperator(app), config)
+        chain = RelativeFrameChain(app.skills, facts=app.fact_schema)
+        demos = {"pick": [(s, swapped[b]) for s, b in toy_demos(app)["pick"]]}
+        coord.branch_selectors = build_branch_selectors(app.skills, demos, chain)
+        return coord
+
+    plain = confused(CoordinatorConfig(max_steps=6)).run_instance(inst)
+    assert not plain.success and plain.reason == "max_steps" and plain.branch_queries == 0
+    assert plain.confident_wrong_branches == 6 and len(set(plain.plan)) == 1
+
+    coord = confused(CoordinatorConfig(max_steps=6, ask_when_no_progress=True))
+    r = coord.run_instance(inst)
+    right = app.expert_decision(inst.initial, inst.goal)
+    assert r.success and r.plan == [plain.plan[0]] * 2 + [right, ("drop", "default")]
+    # asked at the first repeat: the second pick from node pick (the first from node pick followed the
+    # one from the start node, the same scene but another node)
+    (asked,) = [s for s in r.steps if s.branch_reason == "no_progress"]
+    assert asked.step == 2 and asked.node == "pick" and asked.branch_queried and r.branch_queries == 1
+    assert r.confident_wrong_branches == 2
+    assert coord.branch_selectors["pick"].y[-1] == right[1]
+
+    frozen = confused(CoordinatorConfig(max_steps=6, ask_when_no_progress=True, frozen=True, autonomous=True))
+    frozen.gtn = coord.gtn
+    f = frozen.run_instance(inst)
+    assert not f.success and f.branch_queries == 0 and f.confident_wrong_branches == 2
+    assert f.would_ask_branch == 4 and all(s.branch_reason == "no_progress" for s in f.steps[2:])
+
+
+def test_coordinator_config_refuses_bad_scene_tolerances():
+    with pytest.raises(GtnInputError, match="same_scene_m"):
+        CoordinatorConfig(same_scene_m=-0.1)
+    with pytest.raises(GtnInputError, match="same_scene_rad"):
+        CoordinatorConfig(same_scene_rad=float("nan"))
+
+
+def test_same_scene_against_scipy_angles():
+    """``State.same_scene``: each object within the distance and scipy's rotation angle of its pose, the
+    facts equal, the gripper on the same side; the hand's pose does not count."""
+    from scipy.spatial.transform import Rotation
+
+    rng = torch.Generator().manual_seed(0)
+    base_rot = Rotation.random(3, random_state=1)
+    pos = torch.rand(3, 3, generator=rng, dtype=torch.float64)
+    names = ("cap", "peg", "pallet")
+
+    def scene(p, rots, gripper=0.0, facts=None, ee=(0.4, 0.0, 0.5)):
+        q = rots.as_quat(scalar_first=True)
+        objs = {n: [*p[i].tolist(), *q[i].tolist()] for i, n in enumerate(names)}
+        return State(ee_pose=[*ee, *UP], gripper=gripper, objects=objs, facts=facts or {"standing": True})
+
+    a = scene(pos, base_rot)
+    outcomes = []
+    for trial in range(40):
+        shift = torch.randn(3, 3, generator=rng, dtype=torch.float64) * 0.008
+        turn = Rotation.random(3, random_state=100 + trial)
+        turn = Rotation.from_rotvec(turn.as_rotvec() / turn.magnitude()[:, None] * (0.4 * trial / 40))
+        b = scene(pos + shift, turn * base_rot, ee=(0.1, 0.3, 0.2))
+        angles = (base_rot.inv() * (turn * base_rot)).magnitude()
+        expect = bool((shift.norm(dim=-1) <= 0.02).all()) and bool((angles <= 0.25).all())
+        assert a.same_scene(b, 0.02, 0.25) == expect
+        outcomes.append(expect)
+    assert 5 < sum(outcomes) < 35  # both answers are exercised
+    assert a.same_scene(a, 1e-12, 1e-12)
+    assert not a.same_scene(scene(pos, base_rot, gripper=1.0), 0.02, 0.25)
+    assert not a.same_scene(scene(pos, base_rot, facts={"standing": False}), 0.02, 0.25)

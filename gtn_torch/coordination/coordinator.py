@@ -17,6 +17,12 @@ Beyond the paper (algorithm.md §5, "known gap"):
   pick the box; how?" says "no, shift it out of the corner first". The skill they name is learned at the
   node (journaled as ``correct_skill``, counted as a correction) and its branch is decided next; the
   wrong skill's branch is not taught;
+* no progress, no confidence: a decision that would repeat a (skill, branch) already executed in this
+  episode from the same node and the same scene (:meth:`State.same_scene`: the try left the objects
+  where they were, or a cycle brought them back) asks instead, however sure the selector is (reason
+  ``no_progress``). For a skill of several branches the branch is asked, and the operator may reject
+  the skill there; for a skill of one branch the skill. Without it a confident wrong choice loops to
+  the step limit with nobody asked, and the node never learns;
 * counts kept apart: network / branch queries, corrections, confident-but-wrong decisions
   (against ``ground_truth`` when available), wrong operator answers.
 
@@ -34,7 +40,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any
 
 from gtn_torch.backends.base import ExecutionOutcome, TaskInstance
@@ -50,6 +56,8 @@ from gtn_torch.state import State
 
 ExecuteSkill = Callable[[str, str, State, State], ExecutionOutcome]  # (skill, branch, state, goal)
 GroundTruth = Callable[[State, State], "tuple[str, str] | None"]
+#: why a decision asks (or, in autonomous mode, would have asked)
+QUERY_REASONS = ("no_edges", "low_confidence", "few_samples", "novel", "no_progress")
 
 
 @dataclasses.dataclass
@@ -67,6 +75,10 @@ class CoordinatorConfig:
         confirm_below: beyond the paper, against wrong answers: an answer the selector gives a probability
             below this is asked again (majority of three if the two disagree) before it is learned
             (None disables; the paper: None).
+        ask_when_no_progress: beyond the paper: a decision that would repeat a try from the same node and
+            scene asks (module docstring; the paper: False).
+        same_scene_m, same_scene_rad: how far (m, rad) an object may be from its earlier pose for the scene
+            to count as the same.
         learn_stop: when the task is solved, add the sample ``(h(s_G, s_G), stop)`` to the last node
             (the plan's final triple, eq. 7) without asking.
         checkpoint_every: write a checkpoint every this many episodes (with a journal).
@@ -80,6 +92,9 @@ class CoordinatorConfig:
     frozen: bool = False
     autonomous: bool = False
     confirm_below: float | None = None
+    ask_when_no_progress: bool = False
+    same_scene_m: float = 0.02
+    same_scene_rad: float = 0.25
     learn_stop: bool = True
     checkpoint_every: int = 1
 
@@ -90,6 +105,10 @@ class CoordinatorConfig:
                 raise GtnInputError(f"{name}: expected a confidence bound in [0, 1), got {v}")
         if self.max_steps < 1:
             raise GtnInputError(f"max_steps: expected >= 1, got {self.max_steps}")
+        for name in ("same_scene_m", "same_scene_rad"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                raise GtnInputError(f"{name}: expected a finite tolerance >= 0, got {v!r}")
 
 
 @dataclasses.dataclass
@@ -99,7 +118,7 @@ class Decision:
     kind: str  # "skill" | "branch"
     choice: str | None  # None: no candidate at all (autonomous mode at a node without edges)
     confidence: float  # probability of the selector's own best candidate (0.0 without candidates)
-    reason: str  # confident | single_branch | no_edges | low_confidence | few_samples | novel
+    reason: str  # confident | single_branch | one of QUERY_REASONS
     novelty: float
     queried: bool = False  # the operator answered
     would_ask: bool = False  # autonomous mode: below the bound (or novel), acted on anyway
@@ -115,8 +134,8 @@ class Decision:
 
 @dataclasses.dataclass
 class StepRecord:
-    """One executed (or stopped) step. ``*_reason`` is ``confident`` or why the operator was asked:
-    ``no_edges | low_confidence | few_samples | novel | single_branch``."""
+    """One executed (or stopped) step. ``*_reason`` is ``confident``, ``single_branch`` or why the
+    operator was asked (:data:`QUERY_REASONS`)."""
 
     step: int
     node: str
@@ -357,6 +376,7 @@ class Coordinator:
         rho: float,
         truth: str | None,
         ctx: dict[str, Any],
+        tried: Collection[str] = (),
     ) -> Decision:
         """One decision of Alg. 1, the same for the next skill (ExUpGtn) and for its branch (ExUpBrs).
 
@@ -364,7 +384,8 @@ class Coordinator:
         argmax, offer the operator the correction channel. Not confident: in learning and assisted modes
         ask the operator (journaled, then learned unless frozen); in autonomous mode act on the argmax
         anyway and record that the robot *would* have asked. ``ctx`` holds ``phase, episode, step, node,
-        skill, state, goal, learn``.
+        skill, state, goal, learn``; ``tried``: choices already executed from this node and scene in the
+        episode (a confident one of them asks, ``no_progress``).
         """
         t0 = time.perf_counter()
         if selector is None:  # a skill with one branch: nothing to decide
@@ -372,6 +393,8 @@ class Coordinator:
         else:
             reason, novelty = self._why_ask(selector, probs, x, rho)
         choice = max(probs, key=lambda k: probs[k]) if probs else None
+        if reason == "confident" and choice in tried:
+            reason = "no_progress"
         decision = Decision(
             kind=kind,
             choice=choice,
@@ -495,6 +518,7 @@ class Coordinator:
         ep = self.episodes_run if episode is None else int(episode)
         res = EpisodeResult(episode=ep, success=False, reason="max_steps", frozen=cfg.frozen, steps=[])
         node, state = START, initial
+        history: list[tuple[str, State, str, str]] = []  # (node, scene before, skill, branch) per execution
         for step in range(cfg.max_steps + 1):
             if self.is_solved(state, goal):
                 res.reason, res.success = "solved", True
@@ -509,20 +533,24 @@ class Coordinator:
             self.operator.on_step(ep, step)
             truth = self._truth(state, goal)
             ctx = dict(phase=phase, episode=ep, step=step, node=node, state=state, goal=goal, learn=learn)
+            tried = self._tried_here(history, node, state)
 
             # ---- ExUpGtn: next skill, then ExUpBrs: its branch
-            edge, probs, h = self._edge_step(node, state, goal, truth, ctx)
+            edge, probs, h = self._edge_step(node, state, goal, truth, ctx, tried)
             self._count(res, edge, "network")
             skill, branch_decision = edge.choice, None
             if skill is not None and skill != STOP:
                 confident = edge.reason == "confident" and not edge.corrected
-                branch_decision = self._branch_step(skill, state, truth, ctx, skill_confident=confident)
+                branch_decision = self._branch_step(skill, state, truth, ctx, confident, tried)
                 if branch_decision.rejected_skill is not None:  # the branch question corrected the skill
                     skill = edge.choice = branch_decision.rejected_skill
                     edge.corrected, edge.correct = True, None if truth is None else skill == truth[0]
                     res.skill_corrections += 1
                     edge.refit_s += self._teach("correct_skill", dict(ctx, skill=None), skill, h, probs)
-                    branch_decision = None if skill == STOP else self._branch_step(skill, state, truth, ctx)
+                    if skill != STOP:
+                        branch_decision = self._branch_step(skill, state, truth, ctx, tried=tried)
+                    else:
+                        branch_decision = None
             if skill is None or skill == STOP:  # None: autonomous, at a node that never had a successor
                 res.reason = "no_edges" if skill is None else "stop"
                 res.steps.append(self._record(step, node, STOP, edge, None))
@@ -532,6 +560,7 @@ class Coordinator:
 
             # ---- execute and observe
             outcome = self.execute_skill(skill, branch, state, goal)
+            history.append((node, state, skill, branch))
             res.plan.append((skill, branch))
             record = self._record(step, node, skill, edge, branch_decision)
             record.execution_aborted = bool(outcome.aborted)
@@ -552,18 +581,41 @@ class Coordinator:
             self.checkpoint()
         return res
 
+    def _tried_here(
+        self, history: Sequence[tuple[str, State, str, str]], node: str, state: State
+    ) -> set[tuple[str, str]]:
+        """The (skill, branch) pairs this episode already executed from ``node`` in the scene of ``state``
+        (empty unless ``ask_when_no_progress``)."""
+        cfg = self.config
+        if not cfg.ask_when_no_progress:
+            return set()
+        return {
+            (skill, branch)
+            for n, before, skill, branch in history
+            if n == node and before.same_scene(state, cfg.same_scene_m, cfg.same_scene_rad)
+        }
+
     def _edge_step(
-        self, node: str, state: State, goal: State, truth: tuple[str, str] | None, ctx: dict[str, Any]
+        self,
+        node: str,
+        state: State,
+        goal: State,
+        truth: tuple[str, str] | None,
+        ctx: dict[str, Any],
+        tried: Collection[tuple[str, str]] = (),
     ) -> tuple[Decision, dict[str, float], Any]:
-        """The next-skill decision at ``node`` (ExUpGtn); also returns the candidates and the feature ``h``."""
+        """The next-skill decision at ``node`` (ExUpGtn); also returns the candidates and the feature ``h``.
+        A skill of one branch in ``tried`` asks here (its branch has nothing to ask)."""
         t0 = time.perf_counter()
         probs, h = self.gtn.edge_probabilities(node, state, goal)
         if h is None:
             h = self.gtn.edge_feature(node, state, goal)
         feature_s = time.perf_counter() - t0
         truth_skill = None if truth is None else truth[0]
+        repeat = {s for s, _ in tried if len(self.skills[s].branches) == 1}
         decision = self._decide(
-            "skill", self.gtn.selector(node), probs, h, self.config.rho_edge, truth_skill, dict(ctx, skill=None)
+            "skill", self.gtn.selector(node), probs, h, self.config.rho_edge, truth_skill, dict(ctx, skill=None),
+            repeat,
         )
         decision.decision_s += feature_s
         return decision, probs, h
@@ -575,9 +627,11 @@ class Coordinator:
         truth: tuple[str, str] | None,
         ctx: dict[str, Any],
         skill_confident: bool = False,
+        tried: Collection[tuple[str, str]] = (),
     ) -> Decision:
         """The branch decision for ``skill`` at ``state`` (ExUpBrs); one-branch skills have nothing to decide.
-        ``skill_confident``: the robot chose ``skill`` itself, so a branch question may correct it."""
+        ``skill_confident``: the robot chose ``skill`` itself, so a branch question may correct it;
+        ``tried``: pairs already executed from this node and scene (a confident repeat asks)."""
         spec = self.skills[skill]
         bsel = self.branch_selectors[skill]
         t0 = time.perf_counter()
@@ -591,7 +645,8 @@ class Coordinator:
         feature_s = time.perf_counter() - t0
         btruth = truth[1] if truth is not None and truth[0] == skill else None
         ctx = dict(ctx, skill=skill, skill_confident=skill_confident)
-        decision = self._decide("branch", bsel_used, bprobs, x, self.config.rho_branch, btruth, ctx)
+        repeat = {b for s, b in tried if s == skill} if bsel_used is not None else set()
+        decision = self._decide("branch", bsel_used, bprobs, x, self.config.rho_branch, btruth, ctx, repeat)
         decision.decision_s += feature_s
         return decision
 

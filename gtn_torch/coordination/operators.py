@@ -70,9 +70,9 @@ class Operator(abc.ABC):
         * ``"phase"``: ``phase`` (``"learning"`` | ``"test"``), ``n_episodes``.
         * ``"query"``: sent right before ``choose_skill`` / ``choose_branch``: ``phase``, ``episode``,
           ``step``, ``kind`` (``"skill"`` | ``"branch"``), ``node`` (the network node asking, for a
-          skill), ``skill`` (for a branch), ``reason`` (``no_edges | low_confidence | few_samples |
-          novel``), ``candidates`` ({name: probability}), ``bound`` (the confidence bound),
-          ``explanation`` ({feature name: contribution} or None), ``state``, ``goal``.
+          skill), ``skill`` (for a branch), ``reason`` (``coordinator.QUERY_REASONS``: ``no_edges |
+          low_confidence | few_samples | novel | no_progress``), ``candidates`` ({name: probability}),
+          ``bound`` (the confidence bound), ``explanation`` ({feature name: contribution} or None), ``state``, ``goal``.
         * ``"decision"``: an autonomous (confident) choice: same keys as ``"query"`` plus ``choice``
           and ``confidence``; ``reason`` is ``"confident"`` or ``"single_branch"``.
         * ``"outcome"``: after a skill ran: ``phase``, ``episode``, ``step``, ``skill``, ``branch``,
@@ -207,6 +207,8 @@ def reason_text(reason: str | None, candidates: Mapping[str, float], bound: floa
         return "confident, but the selector has seen too few examples to trust it"
     if reason == "novel":
         return "confident, but this situation is unlike every example taught here (novelty check)"
+    if reason == "no_progress":
+        return "confident, but this very choice was already tried here and left the scene as it was"
     return "reason not reported"
 
 

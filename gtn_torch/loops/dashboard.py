@@ -14,7 +14,7 @@ Learning phase (``phase="train"``):
 - ``confidence/bound_edge``, ``confidence/branch/bound_branch``: the bounds ``rho_E`` / ``rho_B``
   as their own series (written by :func:`log_episode` when it is given ``bounds``).
 - ``queries/<node>/<reason>``, ``queries/branch/<skill>/<reason>``: cumulative count of the queries
-  that node asked, by reason (``no_edges | low_confidence | few_samples | novel``).
+  that node asked, by reason (``coordinator.QUERY_REASONS``).
 - ``train/inputs_network``, ``train/inputs_branch``, ``train/corrections``, ``train/inputs_total``:
   human inputs of the execution (one chart each).
 - ``train/success``, ``train/steps``, ``train/confident_wrong``, ``train/lowest_confidence`` (over
@@ -41,10 +41,9 @@ from typing import Any
 
 from torch.utils.tensorboard import SummaryWriter
 
-from gtn_torch.coordination.coordinator import EpisodeResult, StepRecord
+from gtn_torch.coordination.coordinator import QUERY_REASONS, EpisodeResult, StepRecord
 
 PHASES = ("train", "test", "ood")
-QUERY_REASONS = ("no_edges", "low_confidence", "few_samples", "novel")
 # phase -> (confidence prefix, query-count prefix)
 _PREFIX = {
     "train": ("confidence", "queries"),
