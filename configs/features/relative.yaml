@@ -21,4 +21,4 @@ edge:
   chain_translation: in_next
   fold: true
   current_positions: false   # append every frame's position in every other frame (current state)
-  skill_views: start         # none | start | all: those nodes also see the current state through every skill's branch chain
+  skill_views: all           # none | start | all: those nodes also see the current state through every skill's branch chain
