@@ -545,6 +545,33 @@ def test_a_confident_choice_that_made_no_progress_asks():
     assert f.would_ask_branch == 4 and all(s.branch_reason == "no_progress" for s in f.steps[2:])
 
 
+class Butterfingers(ToyApp):
+    """The toy world where the first ``misses`` picks miss whatever the branch, leaving the scene as it was."""
+
+    def __init__(self, misses: int) -> None:
+        self.misses_left = misses
+
+    def execute(self, skill, branch, state, goal=None):
+        if skill == "pick" and state.gripper == 0.0 and self.misses_left > 0:
+            self.misses_left -= 1
+            return ExecutionOutcome(state, tracking_rmse_m=0.0, duration_s=1.0)
+        return super().execute(skill, branch, state, goal)
+
+
+def test_a_choice_the_operator_gave_is_retried_without_asking_again():
+    """When the right pick misses by bad luck, the first confident repeat asks; the operator gives the same
+    branch, and the retries after it do not ask again (the skill failed, not the choice)."""
+    app = Butterfingers(misses=4)
+    inst = app.sample_instance(0, to_peg=False, standing=False)
+    coord = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(max_steps=8, ask_when_no_progress=True))
+    chain = RelativeFrameChain(app.skills, facts=app.fact_schema)
+    coord.branch_selectors = build_branch_selectors(app.skills, toy_demos(app, 16), chain)
+    r = coord.run_instance(inst)
+    assert r.success and [s for s, _ in r.plan] == ["pick"] * 5 + ["drop"]
+    assert [s.branch_reason for s in r.steps[:5]] == ["confident", "confident", "no_progress", "confident", "confident"]
+    assert r.branch_queries == 1 and r.confident_wrong_branches == 0
+
+
 def test_coordinator_config_refuses_bad_scene_tolerances():
     with pytest.raises(GtnInputError, match="same_scene_m"):
         CoordinatorConfig(same_scene_m=-0.1)

@@ -21,8 +21,9 @@ Beyond the paper (algorithm.md §5, "known gap"):
   episode from the same node and the same scene (:meth:`State.same_scene`: the try left the objects
   where they were, or a cycle brought them back) asks instead, however sure the selector is (reason
   ``no_progress``). For a skill of several branches the branch is asked, and the operator may reject
-  the skill there; for a skill of one branch the skill. Without it a confident wrong choice loops to
-  the step limit with nobody asked, and the node never learns;
+  the skill there; for a skill of one branch the skill. A choice the operator gave in that scene is
+  retried without asking again (the skill, not the choice, failed). Without the rule a confident wrong
+  choice loops to the step limit with nobody asked, and the node never learns;
 * counts kept apart: network / branch queries, corrections, confident-but-wrong decisions
   (against ``ground_truth`` when available), wrong operator answers.
 
@@ -518,7 +519,8 @@ class Coordinator:
         ep = self.episodes_run if episode is None else int(episode)
         res = EpisodeResult(episode=ep, success=False, reason="max_steps", frozen=cfg.frozen, steps=[])
         node, state = START, initial
-        history: list[tuple[str, State, str, str]] = []  # (node, scene before, skill, branch) per execution
+        # per execution: (node, scene before, skill, branch, whether the operator gave that choice)
+        history: list[tuple[str, State, str, str, bool]] = []
         for step in range(cfg.max_steps + 1):
             if self.is_solved(state, goal):
                 res.reason, res.success = "solved", True
@@ -560,7 +562,8 @@ class Coordinator:
 
             # ---- execute and observe
             outcome = self.execute_skill(skill, branch, state, goal)
-            history.append((node, state, skill, branch))
+            decided = branch_decision if len(self.skills[skill].branches) > 1 else edge
+            history.append((node, state, skill, branch, decided.queried or decided.corrected))
             res.plan.append((skill, branch))
             record = self._record(step, node, skill, edge, branch_decision)
             record.execution_aborted = bool(outcome.aborted)
@@ -582,18 +585,19 @@ class Coordinator:
         return res
 
     def _tried_here(
-        self, history: Sequence[tuple[str, State, str, str]], node: str, state: State
+        self, history: Sequence[tuple[str, State, str, str, bool]], node: str, state: State
     ) -> set[tuple[str, str]]:
-        """The (skill, branch) pairs this episode already executed from ``node`` in the scene of ``state``
-        (empty unless ``ask_when_no_progress``)."""
+        """The (skill, branch) pairs this episode already executed from ``node`` in the scene of ``state``,
+        less those the operator gave there (empty unless ``ask_when_no_progress``)."""
         cfg = self.config
         if not cfg.ask_when_no_progress:
             return set()
-        return {
-            (skill, branch)
-            for n, before, skill, branch in history
-            if n == node and before.same_scene(state, cfg.same_scene_m, cfg.same_scene_rad)
-        }
+        tried: set[tuple[str, str]] = set()
+        given: set[tuple[str, str]] = set()
+        for n, before, skill, branch, answered in history:
+            if n == node and before.same_scene(state, cfg.same_scene_m, cfg.same_scene_rad):
+                (given if answered else tried).add((skill, branch))
+        return tried - given
 
     def _edge_step(
         self,
