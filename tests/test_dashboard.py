@@ -31,11 +31,11 @@ def train_result() -> EpisodeResult:
     steps = [
         step(0, START, "pick", "lying", 0.0, 0.55, "no_edges", "low_confidence", eq=True, bq=True),
         step(1, "pick", "translate", "default", 0.91, 1.0, "confident", "single_branch"),
-        step(2, "translate", "pick", "standing", 0.62, 0.97, "low_confidence", "confident", eq=True),
+        step(2, "translate", "pick", "standing", 0.62, 0.97, "low_confidence", "no_progress", eq=True, bq=True),
         step(3, "pick", "drop", "from_top", 0.83, 0.40, "novel", "low_confidence", eq=True, bq=True),
         step(4, "drop", STOP, None, 0.95, 1.0, "confident", None),
     ]
-    return EpisodeResult(0, True, "stop", False, steps, network_queries=3, branch_queries=2)
+    return EpisodeResult(0, True, "stop", False, steps, network_queries=3, branch_queries=3)
 
 
 def test_confidences_per_node_are_the_lowest_decision_and_no_decision_is_absent():
@@ -68,7 +68,8 @@ def test_log_episode_writes_series_counts_and_keeps_phases_apart(tmp_path):
     assert s["confidence/bound_edge"] == [(0, pytest.approx(0.8))]
     assert s["confidence/branch/bound_branch"] == [(0, pytest.approx(0.7))]
     # cumulative per node and reason, brute-force counted from the step records
-    for key in ("start/no_edges", "translate/low_confidence", "pick/novel", "branch/pick/low_confidence"):
+    for key in ("start/no_edges", "translate/low_confidence", "pick/novel", "branch/pick/low_confidence",
+                "branch/pick/no_progress"):
         node_part = key.split("/")
         n = sum(
             1 for st in r.steps
@@ -82,7 +83,7 @@ def test_log_episode_writes_series_counts_and_keeps_phases_apart(tmp_path):
     assert s["test_would_ask/start/low_confidence"] == [(0, 1.0)]
     assert s["test/would_ask"] == [(0, 1.0)]
     assert "test_confidence/pick" not in s and not any(t.startswith("queries/") and "test" in t for t in s)
-    assert s["train/inputs_network"][0][1] == 3 and s["train/inputs_total"][0][1] == 5
+    assert s["train/inputs_network"][0][1] == 3 and s["train/inputs_total"][0][1] == 6
     assert s["train/lowest_confidence"][0][1] == pytest.approx(0.40)
 
 

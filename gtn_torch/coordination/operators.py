@@ -227,7 +227,7 @@ class TerminalOperator(Operator):
     and a banner when a phase starts.
 
     An answer that differs from a suggestion the selector was confident about (``p > bound``, asked
-    because of ``few_samples`` / ``novel``) is an override: it is announced and appended to
+    because of ``few_samples`` / ``novel`` / ``no_progress``) is an override: it is announced and appended to
     ``overrides`` (and ``last_override`` says whether the latest answer was one), so a coordinator can
     count it as a correction. With ``confirm_confident=True`` confident decisions are shown too and may
     be overridden (the correction channel); Enter keeps them. A branch question about a skill the robot
