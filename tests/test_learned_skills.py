@@ -362,6 +362,32 @@ def test_further_demos_need_a_new_start_offset_to_the_fixture():
     assert not starts.new(app, pair, state((0.5, 0.0)))
 
 
+def test_further_demos_need_facts_not_yet_demonstrated():
+    """A further demo of a pair is recorded only from facts none of its demos started from (a standing cap
+    bound for the pallet after one bound for the peg); FACTS_WAIT_INSTANCES instances after the pair's last
+    demo the next occasion is taken anyway (a pair met under one set of facts never starves); pairs are
+    separate."""
+    from gtn_torch.backends.mujoco.demonstrator import FACTS_WAIT_INSTANCES, _FactSituations
+    from gtn_torch.state import State
+
+    def state(ok, orientation="standing"):
+        return State(torch.tensor([0.4, 0.0, 0.5, 0.0, 1.0, 0.0, 0.0], dtype=torch.float64), 0.0, {},
+                     {"inspection_ok": ok, "cap_orientation": orientation})
+
+    standing, boundary = ("pick", "standing"), ("pick", "boundary")
+    facts = _FactSituations()
+    assert facts.new(standing, state(True), 0)  # the first demo: always
+    facts.add(standing, state(True), 0)
+    assert not facts.new(standing, state(True), 1)  # bound for the peg again
+    assert facts.new(standing, state(False), 1)  # bound for the pallet: new
+    assert facts.new(standing, state(True, "lying"), 1)  # another orientation is another set
+    assert facts.new(boundary, state(True), 1)  # pairs are separate
+    facts.add(standing, state(False), 3)
+    # both sets shown: the next is taken once FACTS_WAIT_INSTANCES instances passed since the last demo
+    assert not facts.new(standing, state(False), 3 + FACTS_WAIT_INSTANCES - 1)
+    assert facts.new(standing, state(True), 3 + FACTS_WAIT_INSTANCES)
+
+
 def test_limit_speed_retimes_only_what_is_too_fast():
     """A reference within the limits is returned as it is; one with a jump keeps its poses and gripper and
     gets times under which no segment (brute force, numpy) is faster than the limits."""

@@ -31,7 +31,7 @@ from gtn_torch.errors import GtnInputError
 from gtn_torch.state import State
 
 #: Bumped whenever the scripted demonstrations change (cached demo files carry it in their name).
-DEMONSTRATOR_VERSION = 5
+DEMONSTRATOR_VERSION = 6
 
 #: A further demo of a (skill, branch) is recorded only where each of the skill's goal frames (the task's
 #: goal poses of its ``goal_objects``) differs by at least this much (m) along each horizontal axis from
@@ -45,6 +45,11 @@ START_OFFSET_MIN_SPREAD_M = 0.03
 #: ... unless that many occasions of the pair were turned down by it since its last demo (a corner
 #: leaves the box little room to vary: the pair must not starve).
 START_OFFSET_MAX_REJECTS = 8
+
+#: ... and only from perceived facts (the inspection verdict, the barcode's face) that none of the pair's
+#: demos so far started from, unless that many instances were sampled since its last demo (a pair met
+#: under one set of facts only must not starve: :class:`_FactSituations`).
+FACTS_WAIT_INSTANCES = 10
 
 
 def _generic(backend: Backend):
@@ -218,6 +223,7 @@ def generate_demonstrations(
         app.check_skill(s, b)
     goal_frames: dict[tuple[str, str], list[np.ndarray]] = {pair: [] for pair in wanted}
     starts = _StartSituations()
+    fact_sets = _FactSituations()
     need = {pair: demos_per_branch for pair in wanted}
     got: dict[tuple[str, str], list[Demonstration]] = {pair: [] for pair in wanted}
     be = backend if backend is not None else app.make_backend()
@@ -238,15 +244,16 @@ def generate_demonstrations(
     task = bar.add_task(f"recording {app.name} demos", total=sum(need.values()))
     with bar:
         _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_variation, need, got, goal_frames,
-                lambda: bar.advance(task), starts)
+                lambda: bar.advance(task), starts, fact_sets)
     stats.wall_s = time.perf_counter() - t0
     return [d for pair in wanted for d in got[pair]]
 
 
 def _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_variation, need, got, goal_frames,
-            on_demo, starts: _StartSituations | None = None) -> None:
+            on_demo, starts: _StartSituations | None = None, fact_sets: _FactSituations | None = None) -> None:
     """The recording loop of :func:`generate_demonstrations`; ``on_demo()`` after each kept demo."""
     starts = starts if starts is not None else _StartSituations()
+    fact_sets = fact_sets if fact_sets is not None else _FactSituations()
     for i in range(max_instances):
         if all(v <= 0 for v in need.values()):
             break
@@ -262,7 +269,7 @@ def _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_varia
                 stats.tasks_solved += 1
                 break
             record = (need.get(decision, 0) > 0 and _new_goal_situation(app, decision, inst.goal, goal_frames)
-                      and starts.new(app, decision, state))
+                      and starts.new(app, decision, state) and fact_sets.new(decision, state, i))
             if record and start_variation is not None:
                 moved = be.execute(start_variation.reference(state, np.random.default_rng([seed, i, n, 1])))
                 if moved.aborted:
@@ -302,6 +309,7 @@ def _record(app, seed, rate_hz, max_instances, max_steps, be, stats, start_varia
                 need[decision] -= 1
                 goal_frames[decision].append(_goal_positions(app, decision[0], inst.goal))
                 starts.add(app, decision, state)
+                fact_sets.add(decision, state, i)
                 on_demo()
             state = after
 
@@ -373,6 +381,40 @@ class _StartSituations:
         """A demo of ``pair`` from ``state`` was recorded."""
         self.seen.setdefault(pair, []).append(_start_offsets(app, pair[0], state))
         self.rejected[pair] = 0
+
+
+class _FactSituations:
+    """The fact rule of :func:`generate_demonstrations`: a teacher shows a branch under each set of facts
+    it is met under, not only under the commonest.
+
+    Three demos of ``pick/standing`` that all happen to be bound for the peg (most of its occasions are
+    lying caps turned upright for the peg), beside ``pick/boundary`` demos that are all bound for the
+    pallet (it is only taken for the pallet), let the verdict alone explain the branch: a sparse branch
+    selector then keeps the verdict, drops the cap's position and is sure of ``boundary`` for every
+    standing cap bound for the pallet. So a further demo of a pair is recorded only from facts
+    (``State.facts``) that none of its demos so far started from, unless FACTS_WAIT_INSTANCES instances
+    were sampled since the pair's last demo: a pair met under one set of facts only (``pick/boundary``)
+    takes its next occasion after that wait, which a rare pair's occasions are apart anyway.
+    """
+
+    def __init__(self) -> None:
+        self.seen: dict[tuple[str, str], set[tuple]] = {}
+        self.last_demo: dict[tuple[str, str], int] = {}
+
+    @staticmethod
+    def _key(state: State) -> tuple:
+        return tuple(sorted((k, repr(v)) for k, v in state.facts.items()))
+
+    def new(self, pair: tuple[str, str], state: State, instance: int) -> bool:
+        """Whether a demo of ``pair`` from ``state`` in the ``instance``-th sampled instance is to be recorded."""
+        if self._key(state) not in self.seen.get(pair, set()):
+            return True
+        return instance - self.last_demo[pair] >= FACTS_WAIT_INSTANCES
+
+    def add(self, pair: tuple[str, str], state: State, instance: int) -> None:
+        """A demo of ``pair`` from ``state`` was recorded in the ``instance``-th sampled instance."""
+        self.seen.setdefault(pair, set()).add(self._key(state))
+        self.last_demo[pair] = instance
 
 
 def states_tensor(states: list[State]) -> torch.Tensor:
