@@ -49,7 +49,7 @@ START_OFFSET_MAX_REJECTS = 8
 #: ... and only from perceived facts (the inspection verdict, the barcode's face) that none of the pair's
 #: demos so far started from, unless that many instances were sampled since its last demo (a pair met
 #: under one set of facts only must not starve: :class:`_FactSituations`).
-FACTS_WAIT_INSTANCES = 10
+FACTS_WAIT_INSTANCES = 20
 
 
 def _generic(backend: Backend):
