@@ -37,6 +37,12 @@ coordinator:
   same_scene_rad: 0.25
   checkpoint_every: 1
 
+bootstrap:                # beyond the paper: before anyone answers, the TMP search solves simulated problems
+  problems: 0             # ... this many (0: none, the paper); each solved one teaches its decisions
+  seed: 300000            # their instance seeds (+ seed * 1e6): a stream apart from learning, test and OOD
+  time_budget_s: 60.0     # per search
+  max_depth: 6
+
 loop:
   n_train: 20
   n_test: 20

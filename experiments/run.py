@@ -24,9 +24,12 @@ from hydra.utils import instantiate
 from lightning.fabric import Fabric
 from omegaconf import DictConfig, OmegaConf
 from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from gtn_torch.backends.mujoco.apps import make_application
+from gtn_torch.baselines.bootstrap import bootstrap_from_planner, problems_done
+from gtn_torch.baselines.tmp import TmpPlanner
 from gtn_torch.config_checks import validate_run_config
 from gtn_torch.coordination.coordinator import CoordinatorConfig
 from gtn_torch.coordination.operators import OperatorAborted
@@ -91,6 +94,8 @@ def run(cfg: DictConfig, overrides: list[str] | None = None) -> dict:
     )
     starts = start_states_by_skill(demos)
     seed_offset = int(cfg.seed) * 1_000_000
+    bootstrap = bootstrap_network(cfg, app, backend, execute, policy, out_dir / "journal" / "journal.jsonl",
+                                  seed_offset)
     loop_cfg = OmegaConf.to_container(cfg.loop, resolve=True)
     loop_cfg["train_seed"] += seed_offset
     loop_cfg["test_seed"] += seed_offset
@@ -116,6 +121,7 @@ def run(cfg: DictConfig, overrides: list[str] | None = None) -> dict:
     )
     result = loop.run()
     summary = dict(result.summary)
+    summary.update(bootstrap)
     summary.update(
         task=cfg.task.name,
         method=cfg.method.name,
@@ -137,6 +143,37 @@ def run(cfg: DictConfig, overrides: list[str] | None = None) -> dict:
     fig.savefig(out_dir / "inputs_per_block.png")
     (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
     return summary
+
+
+def bootstrap_network(cfg: DictConfig, app, backend, executor, policy, journal_path: Path, seed_offset: int) -> dict:
+    """Before the learning phase, ``bootstrap.problems`` simulated problems solved by the TMP search teach the
+    network (beyond the paper; :mod:`gtn_torch.baselines.bootstrap`). Problems the journal already holds (a
+    resumed run) are not searched again. Returns the summary's ``bootstrap_*`` figures (empty without one)."""
+    n = int(cfg.bootstrap.problems)
+    if n == 0 or not hasattr(policy, "learn_from_solution"):
+        return {}
+    done = problems_done(journal_path)
+    planner = TmpPlanner(app, backend, executor, max_depth=int(cfg.bootstrap.max_depth),
+                         time_budget_s=float(cfg.bootstrap.time_budget_s))
+    seeds = [int(cfg.bootstrap.seed) + seed_offset + i for i in range(len(done), n)]
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TextColumn("{task.fields[info]}"))
+    with Progress(*columns, disable=not cfg.loop.progress, transient=False) as progress:
+        bar = progress.add_task("bootstrap (TMP search)", total=n, completed=len(done), info="")
+
+        def advance(problem) -> None:
+            plan = "no plan" if problem.plan is None else f"{len(problem.plan)} skills"
+            progress.update(bar, advance=1, info=f"{plan} in {problem.search_time_s:.0f} s, solved={problem.solved}")
+
+        problems = done + bootstrap_from_planner(policy, planner, [app.sample_instance(s) for s in seeds], advance)
+    policy.checkpoint({"bootstrap_problems": len(problems)})
+    return {
+        "bootstrap_problems": len(problems),
+        "bootstrap_solved": sum(p.solved for p in problems),
+        "bootstrap_samples": sum(p.samples for p in problems),
+        "bootstrap_search_s": sum(p.search_time_s for p in problems),
+        "bootstrap_seeds": [p.seed for p in problems],
+    }
 
 
 def seed_range(cfg: DictConfig) -> str:
@@ -170,6 +207,7 @@ def run_hparams(cfg: DictConfig) -> dict:
         "n_ood": int(cfg.loop.get("n_ood", 0)),
         "test_mode": cfg.loop.test_mode,
         "demos_per_branch": int(cfg.skills.demos_per_branch),
+        "bootstrap_problems": int(cfg.bootstrap.problems),
     }
 
 
@@ -225,6 +263,12 @@ def print_summary(summary: dict) -> None:
         f"{summary['refit_ms_max']:.1f}), skills learned in {summary['skill_fit_s']:.2f} s, test skill success "
         f"{summary['test_skill_success']:.0%}, solution {1e3 * summary['solution_s_per_task']:.0f} ms per task"
     )
+    if summary.get("bootstrap_problems"):
+        console.print(
+            f"bootstrap: the TMP search solved {summary['bootstrap_solved']} of {summary['bootstrap_problems']} "
+            f"simulated problems in {summary['bootstrap_search_s']:.0f} s and taught {summary['bootstrap_samples']} "
+            "samples before the first question"
+        )
     console.print(f"why the robot asked: {summary['query_reasons']}")
     console.print(f"TensorBoard: tensorboard --logdir {summary['logdir']}")
 

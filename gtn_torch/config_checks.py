@@ -155,7 +155,8 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     application's ranges), ``skills.*`` (executor, ``demos_per_branch >= 1``, ``demo_seed``, fit
     options), ``coordinator.*`` (rho bounds in [0, 1), ``max_steps >= 1``, ``min_samples >= 0``,
     ``novelty_threshold`` null or > 0, ``checkpoint_every >= 1``), ``loop.*`` (``n_train >= 0``,
-    ``n_test >= 1``, ``n_ood >= 0``, ``block >= 1``, ``test_mode``, seeds, ``figure_every >= 0``), ``method.name``,
+    ``n_test >= 1``, ``n_ood >= 0``, ``block >= 1``, ``test_mode``, seeds, ``figure_every >= 0``), ``bootstrap.*``
+    (``problems >= 0``, ``seed``, ``max_depth >= 1``, ``time_budget_s > 0``), ``method.name``,
     ``coordinator.confirm_below`` (null or in (0, 1)), the edge selector type, and the operator
     (``replay`` needs an existing ``operator.path``; ``epsilon`` in [0, 1]).
     """
@@ -205,6 +206,12 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
             _bool(cfg, f"coordinator.{key}")
 
     _check_known_keys(cfg, "loop", {f.name for f in dataclasses.fields(LoopConfig)})
+    _int(cfg, "bootstrap.problems", minimum=0, default=0)
+    _int(cfg, "bootstrap.seed", minimum=0, default=300_000)
+    _int(cfg, "bootstrap.max_depth", minimum=1, default=6)
+    budget = _number(cfg, "bootstrap.time_budget_s", default=60.0)
+    if budget <= 0:
+        raise GtnInputError(f"config: bootstrap.time_budget_s must be > 0, got {budget}")
     _int(cfg, "loop.n_train", minimum=0)
     _int(cfg, "loop.n_test", minimum=1)
     _int(cfg, "loop.train_seed", minimum=0)

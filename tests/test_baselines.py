@@ -547,3 +547,43 @@ def test_man_stress_caps_turned_about_their_axis():
     print("assembly, turned caps", rep)
     assert rep["no_rule"] == rep["n"] - rep["agree"]
     assert all(k.startswith("re_orient/") and k.endswith("-> none") for k in rep["disagreements"])
+
+
+def test_bootstrap_teaches_a_planned_solution_and_the_robot_repeats_it(assembly, tmp_path):
+    """A standing cap bound for the peg: the TMP search's plan is executed for real, its decisions are taught
+    (journaled after the problem's line, as not human), the SkillExecutor's phases keep them out of the
+    learning phase's figures, and frozen, with nobody to ask, the robot solves the problem in the simulator."""
+    from gtn_torch.baselines.bootstrap import bootstrap_from_planner, problems_done
+    from gtn_torch.coordination import CoordinatorConfig, SimulatedOperator
+    from gtn_torch.coordination.gtn import START, STOP
+    from gtn_torch.coordination.journal import read_journal
+    from gtn_torch.features import EdgeFeature, RelativeFrameChain
+    from gtn_torch.pipeline import build_coordinator
+    from gtn_torch.selectors import LogisticSelector
+
+    app, be = assembly
+    inst = _find(app, lambda i: i["case"] == "standing" and i["target"] == "peg")
+    execute = SkillExecutor(be, app, kind="expert")
+    coord = build_coordinator(
+        app, [], execute, SimulatedOperator(app), RelativeFrameChain(app.skills, facts=app.fact_schema),
+        EdgeFeature.for_skills(app.skills, facts=app.fact_schema), lambda spec: LogisticSelector(spec.branches),
+        journal_dir=tmp_path,
+    )
+    planner = TmpPlanner(app, be, execute, max_depth=3, time_budget_s=120.0)
+    seen = []
+    [problem] = bootstrap_from_planner(coord, planner, [inst], on_problem=seen.append)
+    expert = _expert_plan(app, be, inst)
+    # the plan uses the expert's skills (a branch may differ where both work: a top grasp holds a standing cap too)
+    assert problem.solved and seen == [problem] and problem.rollouts >= len(expert)
+    assert [s for s, _ in problem.plan] == [s for s, _ in expert] == ["pick", "attach"]
+    assert problem.samples == len(expert) + 1 + 1  # two edges, one pick branch, stop
+    assert set(coord.gtn.edge_list()) == {(START, "pick"), ("pick", "attach"), ("attach", STOP)}
+    assert coord.branch_selectors["pick"].y == [problem.plan[0][1]]
+    lines = read_journal(tmp_path / "journal.jsonl")
+    assert lines[0]["kind"] == "bootstrap_problem" and not any(r["human"] for r in lines)
+    assert [r["kind"] for r in lines[1:]] == ["skill", "branch", "skill", "stop"]
+    assert problems_done(tmp_path / "journal.jsonl") == [problem]
+    assert {r["phase"] for r in execute.records} == {"search", "bootstrap"} and execute.phase == "train"
+    coord.config = CoordinatorConfig(frozen=True, autonomous=True)
+    r = coord.run_episode(be.reset(inst), inst.goal)
+    assert r.success and r.plan == problem.plan and r.would_ask_network == r.would_ask_branch == 0

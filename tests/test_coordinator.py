@@ -609,3 +609,46 @@ def test_same_scene_against_scipy_angles():
     assert a.same_scene(a, 1e-12, 1e-12)
     assert not a.same_scene(scene(pos, base_rot, gripper=1.0), 0.02, 0.25)
     assert not a.same_scene(scene(pos, base_rot, facts={"standing": False}), 0.02, 0.25)
+
+
+def test_a_planner_solution_teaches_what_an_operator_asked_every_decision_would(tmp_path):
+    """``learn_from_solution`` on the expert's executed steps leaves every selector with the samples an
+    operator asked at every decision (``min_samples`` forces each question) teaches online; its lines are
+    journaled as not human, replayed on resume, and the note line beside them teaches nothing."""
+    from gtn_torch.coordination import Journal
+    from gtn_torch.coordination.journal import read_journal, resume
+
+    app = ToyApp()
+    asked = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(min_samples=10**6))
+    journal = Journal(tmp_path)
+    taught = make_coordinator(app, SimulatedOperator(app), journal=journal)
+    for seed in range(6):
+        inst = app.sample_instance(seed)
+        r = asked.run_instance(inst)
+        assert r.success and r.human_inputs == r.network_queries + r.branch_queries > 0
+        steps, state = [], inst.initial
+        while (d := app.expert_decision(state, inst.goal)) is not None:
+            steps.append((state, *d))
+            state = app.execute(*d, state).final_state
+        taught.note(kind="bootstrap_problem", problem={"seed": seed})
+        n = taught.learn_from_solution(steps, state, inst.goal)
+        assert n == taught.sample_count(steps) == len(steps) + sum(s == "pick" for _, s, _ in steps) + 1
+    assert taught.gtn.edge_list() == asked.gtn.edge_list()
+    for node, sel in asked.gtn.selectors.items():
+        assert sel.y == taught.gtn.selectors[node].y and torch.equal(sel.X, taught.gtn.selectors[node].X), node
+    for skill, sel in asked.branch_selectors.items():
+        assert sel.y == taught.branch_selectors[skill].y and torch.equal(sel.X, taught.branch_selectors[skill].X)
+    lines = read_journal(journal.directory / "journal.jsonl")
+    assert {r["human"] for r in lines} == {False} and {r.get("source") for r in lines if r["learn"]} == {"planner"}
+    journal.close()
+    back = resume(tmp_path, skills=app.skills)
+    h = taught.gtn.edge_feature("pick", inst.initial, inst.goal)
+    for node, sel in taught.gtn.selectors.items():
+        assert back.gtn.selectors[node].y == sel.y and torch.equal(back.gtn.selectors[node].X, sel.X), node
+    assert torch.allclose(back.gtn.selectors["pick"].predict_proba(h), taught.gtn.selectors["pick"].predict_proba(h),
+                          atol=1e-6)
+    assert back.branch_selectors["pick"].y == taught.branch_selectors["pick"].y
+    with pytest.raises(GtnInputError, match="steps is empty"):
+        taught.learn_from_solution([], state, inst.goal)
+    with pytest.raises(GtnInputError, match="fly"):
+        taught.learn_from_solution([(state, "fly", "default")], state, inst.goal)

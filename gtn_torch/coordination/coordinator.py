@@ -700,5 +700,75 @@ class Coordinator:
         self.branch_selectors[skill].add_sample(x, branch)
         return time.perf_counter() - t0
 
+    def note(self, kind: str, **fields: Any) -> None:
+        """Journal a line that teaches nothing (``learn: false``), e.g. a bootstrap problem."""
+        self._journal(episode=-1, step=0, kind=kind, node=None, skill=None, answer=None, features=None, state=None,
+                      candidates=None, human=False, learn=False, **fields)
+
+    def sample_count(self, steps: Sequence[tuple[State, str, str]]) -> int:
+        """How many samples :meth:`learn_from_solution` teaches for ``steps``."""
+        return sum(1 + (len(self.skills[skill].branches) > 1) for _, skill, _ in steps) + int(self.config.learn_stop)
+
+    def learn_from_solution(
+        self,
+        steps: Sequence[tuple[State, str, str]],
+        final: State,
+        goal: State,
+        source: str = "planner",
+    ) -> int:
+        """Learn the decisions of a task solved without the operator, e.g. a planner's executed plan.
+
+        Every step teaches its node's edge selector the skill (``h(state, goal)``) and, for a skill of
+        several branches, its branch selector the branch (``v(state)``); the solved ``final`` state teaches
+        the last node ``stop`` (with ``learn_stop``). Each sample is journaled (``human: false``,
+        ``source``) before it is learned, so it is replayed on resume and never counted as a human input;
+        each touched selector is refitted once at the end.
+
+        Args:
+            steps: ``(state before, skill, branch)`` per executed skill, from the task's start.
+            final: the state after the last step (it solves the task).
+            goal: the task's goal.
+            source: who solved it (journaled).
+
+        Returns:
+            the number of samples taught.
+        """
+        if not steps:
+            raise GtnInputError("learn_from_solution: steps is empty (a task solved at its start teaches nothing)")
+        node, taught = START, 0
+        edges, branches = set(), set()
+        record = dict(episode=-1, candidates=None, human=False, learn=True, source=source)
+        for step, (state, skill, branch) in enumerate(steps):
+            self._validate_skill(skill)
+            self._validate_branch(skill, branch)
+            h = self.gtn.edge_feature(node, state, goal)
+            self._journal(step=step, kind="skill", node=node, skill=None, answer=skill, features=h, state=state,
+                          **record)
+            self.gtn.add_sample(node, h, skill, refit=False)
+            edges.add(node)
+            taught += 1
+            spec = self.skills[skill]
+            if len(spec.branches) > 1:
+                bsel = self.branch_selectors[skill]
+                x = state if bsel.needs_state else self.branch_feature(state, spec)
+                self._journal(step=step, kind="branch", node=None, skill=skill, answer=branch,
+                              features=None if isinstance(x, State) else x, state=state, **record)
+                bsel.add_sample(x, branch, refit=False)
+                branches.add(skill)
+                taught += 1
+            node = skill
+        if self.config.learn_stop:
+            h = self.gtn.edge_feature(node, final, goal)
+            self._journal(step=len(steps), kind="stop", node=node, skill=None, answer=STOP, features=h, state=final,
+                          **record)
+            self.gtn.add_sample(node, h, STOP, refit=False)
+            edges.add(node)
+            taught += 1
+        for name in edges:
+            self.gtn.selector(name).refit()
+        for name in branches:
+            self.branch_selectors[name].refit()
+        return taught
+
     def run(self, instances: Sequence[TaskInstance]) -> list[EpisodeResult]:
         return [self.run_instance(inst) for inst in instances]

@@ -16,7 +16,8 @@
   directory and the holder's pid. The kernel drops the lock when the holder dies (even by SIGKILL).
 
 Line fields: ``seq, episode, step, kind, node, skill, answer, features, state, candidates, human,
-learn, time``; ``kind`` is ``skill | branch | correct_skill | correct_branch | stop | episode_end``.
+learn, time`` (and ``source`` where a planner, not a person, taught it); ``kind`` is ``skill | branch |
+correct_skill | correct_branch | stop | episode_end | confirm_skill | confirm_branch | bootstrap_problem``.
 """
 
 from __future__ import annotations
@@ -45,8 +46,8 @@ FORMAT_VERSION = 1
 EDGE_KINDS = ("skill", "correct_skill", "stop")
 BRANCH_KINDS = ("branch", "correct_branch")
 #: lines that are recorded but never replayed (the coordinator's learning of a confirmed answer is
-#: the ``skill`` / ``branch`` line that follows them)
-RECORD_KINDS = ("episode_end", "confirm_skill", "confirm_branch")
+#: the ``skill`` / ``branch`` line that follows them; a bootstrap problem's, its samples' lines)
+RECORD_KINDS = ("episode_end", "confirm_skill", "confirm_branch", "bootstrap_problem")
 
 
 LOCK_NAME = ".lock"
