@@ -177,6 +177,51 @@ def test_killed_main_job_resumes_and_its_summary_covers_the_whole_run(tmp_path, 
     assert sum(b["inputs_network"] + b["inputs_branch"] for b in summary["blocks"]) == len(taught)
 
 
+def test_a_job_killed_in_its_bootstrap_resumes_without_searching_a_problem_twice(tmp_path, demo_cache):
+    """SIGKILL the main job once its first bootstrap problem is journaled with its samples (the kill then lands
+    in the next search): the resumed job searches only the rest, and the summary reports every problem once,
+    none of them as a human input."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    from gtn_torch.coordination.journal import read_journal
+
+    run_dir = tmp_path / "run"
+    journal = run_dir / "journal" / "journal.jsonl"
+    command = [
+        sys.executable, str(ROOT / "experiments" / "run.py"), f"hydra.run.dir={run_dir}",
+        "task=assembly", "skills.executor=expert", "skills.demos_per_branch=1", "bootstrap.problems=3",
+        "bootstrap.time_budget_s=4", "loop.n_train=1", "loop.n_test=1", "loop.figure_every=0", "loop.progress=false",
+        f"skills.cache_dir={demo_cache}",
+    ]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    child = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and child.poll() is None:
+        lines = read_journal(journal) if journal.exists() else []
+        noted = [r["problem"] for r in lines if r.get("kind") == "bootstrap_problem"]
+        if noted and sum(p["samples"] for p in noted) == sum(r.get("source") == "planner" for r in lines):
+            break
+        time.sleep(0.05)
+    assert child.poll() is None, "the job ended before it could be killed"
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    before = read_journal(journal)
+    subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300)
+    after = read_journal(journal)
+    assert after[: len(before)] == before
+    problems = [r["problem"] for r in after if r.get("kind") == "bootstrap_problem"]
+    assert [p["seed"] for p in problems] == [300_000, 300_001, 300_002]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["bootstrap_problems"] == 3 and summary["bootstrap_seeds"] == [300_000, 300_001, 300_002]
+    assert summary["bootstrap_samples"] == sum(p["samples"] for p in problems)
+    planner_lines = [r for r in after if r.get("source") == "planner"]
+    assert len(planner_lines) == summary["bootstrap_samples"] and not any(r["human"] for r in planner_lines)
+    assert summary["human_inputs"] == sum(bool(r.get("human") and r.get("learn")) for r in after)
+
+
 @pytest.mark.slow
 def test_resume_runs_the_saved_config_refuses_contradictions_and_leaves_finished_runs(tmp_path, demo_cache):
     """A run killed after its second execution resumes from its journal with its own saved settings and
