@@ -100,6 +100,9 @@ CONFIG_CASES = [
     (["coordinator.confirm_below=1.5"], "coordinator.confirm_below"),
     (["loop.test_mode=exam"], "loop.test_mode"),
     (["loop.block=0"], "loop.block"),
+    (["bootstrap.problems=-1"], "bootstrap.problems"),
+    (["bootstrap.time_budget_s=0"], "bootstrap.time_budget_s"),
+    (["bootstrap.max_depth=0"], "bootstrap.max_depth"),
     (["selector.edge.selector_type=Oracle"], "selector.edge.selector_type"),
     (["selector.edge.selector_type=GaussianPreconditionSelector"], "selector.edge.selector_type"),
 ]
@@ -123,6 +126,7 @@ def test_bad_config_is_refused_naming_the_key(overrides, key):
         ["coordinator.novelty_threshold=null"],
         ["selector/edge=logistic", "selector/branch=logistic", "coordinator.novelty_threshold=3.0"],
         ["coordinator.confirm_below=0.3", "loop.test_mode=assisted"],
+        ["bootstrap.problems=3"],
     ],
 )
 def test_good_configs_pass(overrides):
