@@ -53,6 +53,8 @@ METRICS = (
     ("skill_fit_s", "skill learning [s]", 2),
     ("refit_ms_median", "selector refit [ms]", 2),
 )
+#: Metrics of some runs only, kept in ``table1.json`` (not in the table): the bootstrap from the search.
+EXTRA_METRICS = ("bootstrap_problems", "bootstrap_solved", "bootstrap_samples", "bootstrap_search_s")
 #: Keys a summary must have to enter the table (older summaries lack the autonomous metrics).
 REQUIRED = ("task", "method", "seed", "test_autonomous_success", "n_test", "n_train")
 
@@ -131,7 +133,8 @@ def results_entries(groups: dict[tuple[str, str], list[dict]]) -> list[dict[str,
     entries = []
     for (task, method), runs in groups.items():
         metrics = {}
-        for key, _, _ in METRICS:
+        extra = [k for k in EXTRA_METRICS if any(r.get(k) is not None for r in runs)]
+        for key in [k for k, _, _ in METRICS] + extra:
             m, h, n = mean_ci([math.nan if r.get(key) is None else float(r[key]) for r in runs])
             metrics[key] = {"mean": _finite(m), "ci95": _finite(h), "n": n}
         entries.append(

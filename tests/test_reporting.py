@@ -57,7 +57,10 @@ def test_report_writes_json_table_csv_and_figure(tmp_path):
         for method in ("gtn", "tph"):
             d = tmp_path / "bin_sorting" / method / f"seed{seed}"
             d.mkdir(parents=True)
-            (d / "summary.json").write_text(json.dumps(_summary("bin_sorting", method, seed, [5, 3, 1, 0])))
+            summary = _summary("bin_sorting", method, seed, [5, 3, 1, 0])
+            if method == "gtn":
+                summary |= {"bootstrap_problems": 10, "bootstrap_samples": 20 + seed - 10000}
+            (d / "summary.json").write_text(json.dumps(summary))
             if method == "gtn":  # who answered comes from the run's saved configuration
                 target = "gtn_torch.coordination.operators.NoisyOperator"
                 op = f"operator:\n  _target_: {target}\n  epsilon: 0.05\n  rng: 1\n"
@@ -66,7 +69,9 @@ def test_report_writes_json_table_csv_and_figure(tmp_path):
     gtn = next(e for e in result["entries"] if e["method"] == "gtn")
     assert gtn["seeds"] == [10000, 10001] and gtn["n_test"] == 50
     assert gtn["operator"] == "NoisyOperator(epsilon=0.05)"
-    assert next(e for e in result["entries"] if e["method"] == "tph")["operator"] is None
+    tph = next(e for e in result["entries"] if e["method"] == "tph")
+    assert tph["operator"] is None and "bootstrap_samples" not in tph["metrics"]
+    assert gtn["metrics"]["bootstrap_samples"]["mean"] == 20.5 and "bootstrap_solved" not in gtn["metrics"]
     assert gtn["metrics"]["test_autonomous_success"]["mean"] == pytest.approx(0.925)
     lo, hi = stats.t.interval(0.95, 1, loc=0.925, scale=stats.sem([0.9, 0.95]))
     assert gtn["metrics"]["test_autonomous_success"]["ci95"] == pytest.approx((hi - lo) / 2)
