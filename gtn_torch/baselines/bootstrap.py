@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from gtn_torch.backends.base import TaskInstance
-from gtn_torch.baselines.tmp import TmpPlanner
+from gtn_torch.baselines.tmp import TmpPlanner, in_phase
 from gtn_torch.coordination.coordinator import Coordinator
 from gtn_torch.coordination.journal import read_journal
 from gtn_torch.state import State
@@ -92,8 +92,8 @@ def bootstrap_from_planner(
 ) -> list[BootstrapProblem]:
     """Search, execute and teach every problem of ``instances`` in order; see the module docstring.
 
-    The planner's ``execute_skill`` is told the phase (``begin_phase("bootstrap")``, restored after), so
-    these executions do not count in the learning phase's skill success.
+    The planner's ``execute_skill`` is told the phases (``search`` for the rollouts, ``bootstrap`` for the
+    real execution), so these executions do not count in the learning phase's skill success.
 
     Args:
         coordinator: the learner (its network and branch selectors are taught).
@@ -104,34 +104,25 @@ def bootstrap_from_planner(
     Returns:
         one :class:`BootstrapProblem` per instance.
     """
-    begin = getattr(planner.execute_skill, "begin_phase", None)
-    previous = getattr(planner.execute_skill, "phase", None)
     out: list[BootstrapProblem] = []
-    try:
-        for instance in instances:
-            observed = planner.backend.reset(instance)
-            start = planner.backend.save_state()
-            if begin is not None:
-                begin("search")
-            found = planner.search(observed, instance.goal)
-            if begin is not None:
-                begin("bootstrap")
-            planner.backend.restore_state(start)
-            steps, final, solved = [], observed, False
-            if found.plan:
+    for instance in instances:
+        observed = planner.backend.reset(instance)
+        start = planner.backend.save_state()
+        found = planner.search_as_rollouts(observed, instance.goal)
+        planner.backend.restore_state(start)
+        steps, final, solved = [], observed, False
+        if found.plan:
+            with in_phase(planner.execute_skill, "bootstrap"):
                 steps, final, solved = execute_plan(planner, observed, instance.goal, found.plan)
-            samples = coordinator.sample_count(steps) if solved else 0
-            problem = BootstrapProblem(
-                seed=int(instance.seed), plan=found.plan, solved=solved, samples=samples,
-                search_time_s=found.search_time_s, rollouts=found.rollouts,
-            )
-            coordinator.note(kind=RECORD_KIND, problem=problem.to_dict())  # before its samples: never taught twice
-            if solved:
-                coordinator.learn_from_solution(steps, final, instance.goal, source="planner")
-            out.append(problem)
-            if on_problem is not None:
-                on_problem(problem)
-    finally:
-        if begin is not None:
-            begin(previous)
+        samples = coordinator.sample_count(steps) if solved else 0
+        problem = BootstrapProblem(
+            seed=int(instance.seed), plan=found.plan, solved=solved, samples=samples,
+            search_time_s=found.search_time_s, rollouts=found.rollouts,
+        )
+        coordinator.note(kind=RECORD_KIND, problem=problem.to_dict())  # before its samples: never taught twice
+        if solved:
+            coordinator.learn_from_solution(steps, final, instance.goal, source="planner")
+        out.append(problem)
+        if on_problem is not None:
+            on_problem(problem)
     return out

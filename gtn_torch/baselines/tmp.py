@@ -24,10 +24,11 @@ into ``StepRecord`` s.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -50,6 +51,22 @@ _EXECUTION_ERRORS = (ValueError, RuntimeError, ArithmeticError, np.linalg.LinAlg
 # ---------------------------------------------------------------------------------------------------
 # Shared helpers
 # ---------------------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def in_phase(execute_skill: ExecuteSkill, phase: str) -> Iterator[None]:
+    """Tell an executor that records phases (``SkillExecutor.begin_phase``) that what follows is ``phase``;
+    its previous phase is restored after. Executors without phases are left alone."""
+    begin = getattr(execute_skill, "begin_phase", None)
+    if begin is None:
+        yield
+        return
+    previous = getattr(execute_skill, "phase", None)
+    begin(phase)
+    try:
+        yield
+    finally:
+        begin(previous)
 
 
 def safe_truth(app: Application, state: State, goal: State) -> tuple[str, str] | None | str:
@@ -249,18 +266,11 @@ class TmpPlanner:
         self.memo_pos_m, self.memo_rot_deg = memo_pos_m, memo_rot_deg
 
     # -------------------------------------------------------------------------------------- search
-    def _search_as_rollouts(self, state: State, goal: State) -> SearchResult:
+    def search_as_rollouts(self, state: State, goal: State) -> SearchResult:
         """:meth:`search` with an executor that records phases (``SkillExecutor``) told that these
         executions are rollouts, so the skill-success metric counts only the real execution."""
-        begin = getattr(self.execute_skill, "begin_phase", None)
-        previous = getattr(self.execute_skill, "phase", None)
-        if begin is not None:
-            begin("search")
-        try:
+        with in_phase(self.execute_skill, "search"):
             return self.search(state, goal)
-        finally:
-            if begin is not None:
-                begin(previous)
 
     def search(self, state: State, goal: State, time_budget_s: float | None = None) -> SearchResult:
         """Breadth-first search from the backend's current physical state (observed as ``state``).
@@ -351,7 +361,7 @@ class TmpPlanner:
             if self.app.is_solved(state, goal):
                 break
             start_snapshot = self.backend.save_state()
-            found = self._search_as_rollouts(state, goal)
+            found = self.search_as_rollouts(state, goal)
             searches.append(found)
             self.backend.restore_state(start_snapshot)
             if found.plan is None:
