@@ -137,9 +137,9 @@ def test_custom_training_script_uses_modules_without_hydra(demo_cache, capsys):
     assert "digraph" in capsys.readouterr().out
 
 
-def test_killed_main_job_resumes_and_its_summary_covers_the_whole_run(tmp_path, demo_cache):
-    """SIGKILL the main job mid-learning, resume it in the same directory: nothing taught is lost, and the
-    summary counts every human input of the run (the journal's), not only those after the resume."""
+def _kill_when_then_resume(command: list[str], journal: Path, ready) -> tuple[list[dict], list[dict]]:
+    """Start the main job, SIGKILL it once ``ready(journal lines)`` holds, run it again to the end; the journal's
+    lines before and after the resume."""
     import os
     import signal
     import subprocess
@@ -147,29 +147,37 @@ def test_killed_main_job_resumes_and_its_summary_covers_the_whole_run(tmp_path, 
 
     from gtn_torch.coordination.journal import read_journal
 
-    run_dir = tmp_path / "run"
-    journal = run_dir / "journal" / "journal.jsonl"
-    command = [
-        sys.executable, str(ROOT / "experiments" / "run.py"), f"hydra.run.dir={run_dir}",
-        "task=bin_sorting", "skills.executor=expert", "skills.demos_per_branch=1", "loop.n_train=6",
-        "loop.n_test=1", "loop.figure_every=0", "loop.progress=false", f"skills.cache_dir={demo_cache}",
-    ]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     child = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and child.poll() is None:
-        lines = read_journal(journal) if journal.exists() else []
-        if sum(r.get("kind") == "episode_end" for r in lines) >= 2:
+        if ready(read_journal(journal) if journal.exists() else []):
             break
         time.sleep(0.05)
     assert child.poll() is None, "the job ended before it could be killed"
     child.send_signal(signal.SIGKILL)
     child.wait()
     before = read_journal(journal)
-    assert not (run_dir / "summary.json").exists()
+    assert not (journal.parent.parent / "summary.json").exists()  # the run directory holds the journal folder
     subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300)
     after = read_journal(journal)
     assert after[: len(before)] == before  # nothing taught is lost or rewritten
+    return before, after
+
+
+def test_killed_main_job_resumes_and_its_summary_covers_the_whole_run(tmp_path, demo_cache):
+    """SIGKILL the main job mid-learning, resume it in the same directory: nothing taught is lost, and the
+    summary counts every human input of the run (the journal's), not only those after the resume."""
+    run_dir = tmp_path / "run"
+    command = [
+        sys.executable, str(ROOT / "experiments" / "run.py"), f"hydra.run.dir={run_dir}",
+        "task=bin_sorting", "skills.executor=expert", "skills.demos_per_branch=1", "loop.n_train=6",
+        "loop.n_test=1", "loop.figure_every=0", "loop.progress=false", f"skills.cache_dir={demo_cache}",
+    ]
+    _, after = _kill_when_then_resume(
+        command, run_dir / "journal" / "journal.jsonl",
+        lambda lines: sum(r.get("kind") == "episode_end" for r in lines) >= 2,
+    )
     summary = json.loads((run_dir / "summary.json").read_text())
     taught = [r for r in after if r.get("human") and r.get("learn")]
     assert summary["human_inputs"] == len(taught) > 0
@@ -181,37 +189,19 @@ def test_a_job_killed_in_its_bootstrap_resumes_without_searching_a_problem_twice
     """SIGKILL the main job once its first bootstrap problem is journaled with its samples (the kill then lands
     in the next search): the resumed job searches only the rest, and the summary reports every problem once,
     none of them as a human input."""
-    import os
-    import signal
-    import subprocess
-    import time
-
-    from gtn_torch.coordination.journal import read_journal
-
     run_dir = tmp_path / "run"
-    journal = run_dir / "journal" / "journal.jsonl"
     command = [
         sys.executable, str(ROOT / "experiments" / "run.py"), f"hydra.run.dir={run_dir}",
         "task=assembly", "skills.executor=expert", "skills.demos_per_branch=1", "bootstrap.problems=3",
         "bootstrap.time_budget_s=4", "loop.n_train=1", "loop.n_test=1", "loop.figure_every=0", "loop.progress=false",
         f"skills.cache_dir={demo_cache}",
     ]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    child = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and child.poll() is None:
-        lines = read_journal(journal) if journal.exists() else []
+
+    def first_problem_taught(lines: list[dict]) -> bool:
         noted = [r["problem"] for r in lines if r.get("kind") == "bootstrap_problem"]
-        if noted and sum(p["samples"] for p in noted) == sum(r.get("source") == "planner" for r in lines):
-            break
-        time.sleep(0.05)
-    assert child.poll() is None, "the job ended before it could be killed"
-    child.send_signal(signal.SIGKILL)
-    child.wait()
-    before = read_journal(journal)
-    subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=300)
-    after = read_journal(journal)
-    assert after[: len(before)] == before
+        return bool(noted) and sum(p["samples"] for p in noted) == sum(r.get("source") == "planner" for r in lines)
+
+    _, after = _kill_when_then_resume(command, run_dir / "journal" / "journal.jsonl", first_problem_taught)
     problems = [r["problem"] for r in after if r.get("kind") == "bootstrap_problem"]
     assert [p["seed"] for p in problems] == [300_000, 300_001, 300_002]
     summary = json.loads((run_dir / "summary.json").read_text())
