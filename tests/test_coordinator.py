@@ -652,3 +652,6 @@ def test_a_planner_solution_teaches_what_an_operator_asked_every_decision_would(
         taught.learn_from_solution([], state, inst.goal)
     with pytest.raises(GtnInputError, match="fly"):
         taught.learn_from_solution([(state, "fly", "default")], state, inst.goal)
+    taught.config = CoordinatorConfig(frozen=True)
+    with pytest.raises(GtnInputError, match="frozen"):
+        taught.learn_from_solution(steps, state, inst.goal)

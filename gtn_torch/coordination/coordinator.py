@@ -34,6 +34,8 @@ choice, and the decisions that would have asked are counted (``would_ask_*``). W
 count as queries of a frozen result; its success is never the task success.
 
 Both decisions (next skill, branch) go through one step, :meth:`Coordinator._decide`.
+:meth:`Coordinator.learn_from_solution` teaches a task solved without the operator (a planner's executed plan,
+:mod:`gtn_torch.baselines.bootstrap`) as if every decision had been answered.
 """
 
 from __future__ import annotations
@@ -735,6 +737,8 @@ class Coordinator:
         """
         if not steps:
             raise GtnInputError("learn_from_solution: steps is empty (a task solved at its start teaches nothing)")
+        if self.config.frozen:
+            raise GtnInputError("learn_from_solution: the coordinator is frozen (a test phase learns nothing)")
         node, taught = START, 0
         edges, branches = set(), set()
         record = dict(episode=-1, candidates=None, human=False, learn=True, source=source)
