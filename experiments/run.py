@@ -24,7 +24,7 @@ from hydra.utils import instantiate
 from lightning.fabric import Fabric
 from omegaconf import DictConfig, OmegaConf
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import Progress
 from rich.table import Table
 
 from gtn_torch.backends.mujoco.apps import make_application
@@ -34,7 +34,7 @@ from gtn_torch.config_checks import validate_run_config
 from gtn_torch.coordination.coordinator import CoordinatorConfig
 from gtn_torch.coordination.operators import OperatorAborted
 from gtn_torch.loops.figures import branch_selector_regions, plot_inputs_per_block
-from gtn_torch.loops.online import LoopConfig, OnlineLearningLoop
+from gtn_torch.loops.online import LoopConfig, OnlineLearningLoop, progress_columns
 from gtn_torch.pipeline import SkillExecutor, prepare_demonstrations, start_states_by_skill
 from gtn_torch.run_dir import open_run_dir
 from gtn_torch.skills.library import SkillLibrary
@@ -156,9 +156,7 @@ def bootstrap_network(cfg: DictConfig, app, backend, executor, policy, journal_p
     planner = TmpPlanner(app, backend, executor, max_depth=int(cfg.bootstrap.max_depth),
                          time_budget_s=float(cfg.bootstrap.time_budget_s))
     seeds = [int(cfg.bootstrap.seed) + seed_offset + i for i in range(len(done), n)]
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TextColumn("{task.fields[info]}"))
-    with Progress(*columns, disable=not cfg.loop.progress, transient=False) as progress:
+    with Progress(*progress_columns(), disable=not cfg.loop.progress, transient=False) as progress:
         bar = progress.add_task("bootstrap (TMP search)", total=n, completed=len(done), info="")
 
         def advance(problem) -> None:

@@ -527,10 +527,7 @@ class Coordinator:
             if self.is_solved(state, goal):
                 res.reason, res.success = "solved", True
                 if learn and cfg.learn_stop and node != START:
-                    h = self.gtn.edge_feature(node, state, goal)
-                    self._journal(episode=ep, step=step, kind="stop", node=node, skill=None, answer=STOP,
-                                  features=h, state=state, candidates=None, human=False, learn=True)
-                    self.gtn.add_sample(node, h, STOP)
+                    self._teach_stop(ep, step, node, state, goal)
                 break
             if step == cfg.max_steps:
                 break
@@ -702,6 +699,14 @@ class Coordinator:
         self.branch_selectors[skill].add_sample(x, branch)
         return time.perf_counter() - t0
 
+    def _teach_stop(self, ep: int, step: int, node: str, state: State, goal: State, refit: bool = True,
+                    **fields: Any) -> None:
+        """Journal, then learn, the automatic sample ``(h(s, s_G), stop)`` at ``node`` of a solved task."""
+        h = self.gtn.edge_feature(node, state, goal)
+        self._journal(episode=ep, step=step, kind="stop", node=node, skill=None, answer=STOP, features=h, state=state,
+                      candidates=None, human=False, learn=True, **fields)
+        self.gtn.add_sample(node, h, STOP, refit=refit)
+
     def note(self, kind: str, **fields: Any) -> None:
         """Journal a line that teaches nothing (``learn: false``), e.g. a bootstrap problem."""
         self._journal(episode=-1, step=0, kind=kind, node=None, skill=None, answer=None, features=None, state=None,
@@ -739,7 +744,7 @@ class Coordinator:
             raise GtnInputError("learn_from_solution: steps is empty (a task solved at its start teaches nothing)")
         if self.config.frozen:
             raise GtnInputError("learn_from_solution: the coordinator is frozen (a test phase learns nothing)")
-        node, taught = START, 0
+        node = START
         edges, branches = set(), set()
         record = dict(episode=-1, candidates=None, human=False, learn=True, source=source)
         for step, (state, skill, branch) in enumerate(steps):
@@ -750,7 +755,6 @@ class Coordinator:
                           **record)
             self.gtn.add_sample(node, h, skill, refit=False)
             edges.add(node)
-            taught += 1
             spec = self.skills[skill]
             if len(spec.branches) > 1:
                 bsel = self.branch_selectors[skill]
@@ -759,20 +763,15 @@ class Coordinator:
                               features=None if isinstance(x, State) else x, state=state, **record)
                 bsel.add_sample(x, branch, refit=False)
                 branches.add(skill)
-                taught += 1
             node = skill
         if self.config.learn_stop:
-            h = self.gtn.edge_feature(node, final, goal)
-            self._journal(step=len(steps), kind="stop", node=node, skill=None, answer=STOP, features=h, state=final,
-                          **record)
-            self.gtn.add_sample(node, h, STOP, refit=False)
+            self._teach_stop(-1, len(steps), node, final, goal, refit=False, source=source)
             edges.add(node)
-            taught += 1
         for name in edges:
             self.gtn.selector(name).refit()
         for name in branches:
             self.branch_selectors[name].refit()
-        return taught
+        return self.sample_count(steps)
 
     def run(self, instances: Sequence[TaskInstance]) -> list[EpisodeResult]:
         return [self.run_instance(inst) for inst in instances]

@@ -43,6 +43,12 @@ HUMAN_KINDS_NETWORK = ("skill", "correct_skill", "confirm_skill")
 HUMAN_KINDS_BRANCH = ("branch", "correct_branch", "confirm_branch")
 
 
+def progress_columns() -> tuple:
+    """The columns of the loop's progress bars (description, bar, done / total, elapsed, a line of info)."""
+    return (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+            TextColumn("{task.fields[info]}"))
+
+
 @dataclasses.dataclass
 class LoopConfig:
     """Sizes and seed streams of one run.
@@ -256,14 +262,7 @@ class OnlineLearningLoop:
         test, solution_s = records["test"]
         ood, ood_solution_s = records["ood"]
         t0 = time.perf_counter()
-        columns = (
-            TextColumn("{task.description}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TextColumn("{task.fields[info]}"),
-        )
-        with Progress(*columns, disable=not cfg.progress, transient=False) as progress:
+        with Progress(*progress_columns(), disable=not cfg.progress, transient=False) as progress:
             bar = progress.add_task("learning", total=cfg.n_train, completed=len(train), info="")
             self._set_mode(test=False)
             self._phase("train", cfg.n_train)
