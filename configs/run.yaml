@@ -35,6 +35,7 @@ coordinator:
   ask_when_no_progress: true  # beyond the paper: a confident choice that would repeat a try from the same scene asks
   same_scene_m: 0.02       # ... the same scene: every object within this distance (m) and angle (rad) of its pose then
   same_scene_rad: 0.25
+  learn_from_success: false  # beyond the paper: a solved learning execution also teaches the choices the robot made itself
   checkpoint_every: 1
 
 bootstrap:                # beyond the paper: before anyone answers, the TMP search solves simulated problems

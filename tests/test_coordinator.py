@@ -655,3 +655,58 @@ def test_a_planner_solution_teaches_what_an_operator_asked_every_decision_would(
     taught.config = CoordinatorConfig(frozen=True)
     with pytest.raises(GtnInputError, match="frozen"):
         taught.learn_from_solution(steps, state, inst.goal)
+
+
+def _rows(sel) -> list:
+    """A selector's samples as a sorted list of (feature, label): the same data in any order."""
+    return sorted(zip(map(tuple, sel.X.tolist()), sel.y))
+
+
+def test_a_solved_execution_teaches_the_choices_the_robot_made_itself(tmp_path):
+    """With ``learn_from_success`` every decision of a solved learning execution ends up taught, asked or
+    not: after the same executions the selectors hold the samples of a robot asked at every decision
+    (``min_samples`` forces each question), in another order. The unasked ones are journaled as not
+    human (``source: success``), replayed on resume, and never counted as inputs; a failed execution
+    teaches none of its own choices."""
+    from gtn_torch.coordination import Journal
+    from gtn_torch.coordination.journal import read_journal, resume
+
+    app = ToyApp()
+    asked = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(min_samples=10**6))
+    journal = Journal(tmp_path)
+    config = CoordinatorConfig(novelty_threshold=3.0, learn_from_success=True)
+    coord = make_coordinator(app, SimulatedOperator(app), config, journal=journal)
+    own = 0
+    for seed in range(12):
+        inst = app.sample_instance(seed)
+        a, r = asked.run_instance(inst), coord.run_instance(inst)
+        assert a.success and r.success and r.plan == a.plan == [app.expert_decision(*_start(app, seed))] + r.plan[1:]
+        assert r.confident_wrong_skills == r.confident_wrong_branches == 0
+        own += sum(s.edge_reason == "confident" for s in r.steps) + sum(s.branch_reason == "confident" for s in r.steps)
+    assert own > 10  # the robot decided much of it itself
+    for node, sel in asked.gtn.selectors.items():
+        assert _rows(sel) == _rows(coord.gtn.selectors[node]), node
+    for skill, sel in asked.branch_selectors.items():
+        assert _rows(sel) == _rows(coord.branch_selectors[skill]), skill
+    lines = [r for r in read_journal(journal.directory / "journal.jsonl") if r["learn"]]
+    success = [r for r in lines if r.get("source") == "success"]
+    assert len(success) == own and {r["human"] for r in success} == {False}
+    journal.close()
+    back = resume(tmp_path, skills=app.skills)
+    for node, sel in coord.gtn.selectors.items():
+        assert back.gtn.selectors[node].y == sel.y and torch.equal(back.gtn.selectors[node].X, sel.X), node
+    assert back.branch_selectors["pick"].y == coord.branch_selectors["pick"].y
+
+    # a pick selector taught the wrong side picks confidently to the step limit: nothing of it is taught
+    app = StillMiss()
+    inst = app.sample_instance(0, to_peg=False, standing=False)
+    failing = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(max_steps=6, learn_from_success=True))
+    chain = RelativeFrameChain(app.skills, facts=app.fact_schema)
+    swapped = {"left": "right", "right": "left"}
+    demos = {"pick": [(s, swapped[b]) for s, b in toy_demos(app)["pick"]]}
+    failing.branch_selectors = build_branch_selectors(app.skills, demos, chain)
+    before = list(failing.branch_selectors["pick"].y)
+    f = failing.run_instance(inst)
+    assert not f.success and f.confident_wrong_branches == 6
+    assert failing.branch_selectors["pick"].y == before
+    assert sum(sel.n_samples for sel in failing.gtn.selectors.values()) == f.network_queries

@@ -195,6 +195,58 @@ def test_fact_encoder():
         FactEncoder({"x": "colour"})
 
 
+def test_fact_encoder_joint_one_hot_against_itertools_product():
+    """The joint block is one-hot at the combination's place in ``itertools.product`` of the bool and
+    categorical facts (numbers left out; a missing category is its own value)."""
+    import itertools
+
+    enc = FactEncoder(FACTS, joint=True)
+    assert enc.dim == 5 + 2 * 4 and enc.blocks()[-1] == ("fact/joint", 8)
+    seen = []
+    for k, (standing, face) in enumerate(itertools.product([False, True], [None, "top", "side", "bottom"])):
+        facts = {"standing": standing, "weight": 0.5, **({} if face is None else {"face": face})}
+        x = enc(facts)
+        assert x[:5].tolist() == FactEncoder(FACTS)(facts).tolist()
+        assert x[5:].tolist() == [float(j == k) for j in range(8)], (standing, face)
+        seen.append(int(x[5:].argmax()))
+    assert seen == list(range(8))
+    many = {f"f{i}": ["a", "b", "c"] for i in range(6)}  # 4 ** 6 combinations
+    with pytest.raises(GtnInputError, match="fact_joint.*4096 combinations"):
+        FactEncoder(many, joint=True)
+    assert FactEncoder(many).dim == 18
+
+
+def test_the_joint_fact_block_lets_a_linear_selector_learn_a_conjunction():
+    """XOR of two facts, which no linear row over the separate facts represents, is learned over the joint
+    one-hot; and a combination no sample showed is less sure than a linear extrapolation over the facts."""
+    from gtn_torch.selectors.bayesian import BayesianLogisticSelector
+
+    schema = {"a": "bool", "b": "bool"}
+    combos = [(0, 0), (0, 1), (1, 0), (1, 1)]
+
+    def fit(joint, cells, label):
+        enc = FactEncoder(schema, joint=joint)
+        sel = BayesianLogisticSelector(["x", "y"], open_set=False)
+        for a, b in cells:
+            for _ in range(3):
+                sel.add_sample(enc({"a": a, "b": b}), label(a, b))
+        return enc, sel
+
+    def xor(a, b):
+        return "x" if a != b else "y"
+
+    for joint in (True, False):
+        enc, sel = fit(joint, combos, xor)
+        right = [sel.predict(enc({"a": a, "b": b})) for a, b in combos]
+        ok = all(label == xor(a, b) and p > 0.8 for (label, p), (a, b) in zip(right, combos))
+        assert ok == joint, (joint, right)
+    unseen = {}
+    for joint in (True, False):
+        enc, sel = fit(joint, combos[:3], lambda a, b: "x" if a else "y")
+        unseen[joint] = sel.predict(enc({"a": 1, "b": 1}))[1]
+    assert unseen[True] < 0.8 < unseen[False]
+
+
 def test_config_round_trip():
     rng = np.random.default_rng(7)
     s, g = rand_state(rng), rand_state(rng)
@@ -202,6 +254,9 @@ def test_config_round_trip():
         RelativeFrameChain(SKILLS, facts=FACTS, rotation="logmap", include_gripper=True),
         EdgeFeature.for_skills(SKILLS, facts=FACTS, translation="body"),
         FullState(("cap",), facts=FACTS, with_goal=True),
+        RelativeFrameChain(SKILLS, facts=FACTS, fact_joint=True),
+        EdgeFeature.for_skills(SKILLS, facts=FACTS, fact_joint=True),
+        FullState(("cap",), facts=FACTS, with_goal=True, fact_joint=True),
     ):
         again = extractor_from_config(ex.config())
         torch.testing.assert_close(again(s, "attach", g), ex(s, "attach", g), rtol=0, atol=0)
@@ -450,6 +505,8 @@ EXTRACTOR_VARIANTS = [
     lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, skill_views="all"), "attach", True),
     lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, rotation="logmap", chain_translation="in_next"), "pick", True),
     lambda: (FullState(["cap", "peg"], facts=FACTS, with_goal=True), "pick", True),
+    lambda: (RelativeFrameChain(SKILLS, facts=FACTS, fold=True, fact_joint=True), "pick", False),
+    lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, skill_views="all", fact_joint=True), "pick", True),
 ]
 
 
@@ -471,4 +528,5 @@ def test_blocks_cover_the_feature_and_name_what_moves(make):
     # a fact changes only its own block(s)
     s3 = State.from_dict({**s.to_dict(), "facts": {"standing": True, "face": "top", "weight": 0.25}})
     x3 = feat(s3, node, g) if needs_goal else feat(s3, node)
-    assert {n.rsplit("/", 1)[-1] for n in _changed_blocks(blocks, x, x3)} == {"face"}
+    changed = {n.rsplit("/", 1)[-1] for n in _changed_blocks(blocks, x, x3)}
+    assert changed == ({"face", "joint"} if feat.facts.joint else {"face"})

@@ -12,6 +12,7 @@ branch:
   # success 0.88 -> 0.98 (assembly), 0.97 -> 0.97 (bin sorting), confident-but-wrong 22 -> 14 / 23 -> 21.
   chain_translation: in_next
   fold: true
+  fact_joint: false       # beyond the paper: append the facts' combination as one one-hot
 edge:
   _target_: gtn_torch.features.factories.edge_feature
   _partial_: true
@@ -21,4 +22,5 @@ edge:
   chain_translation: in_next
   fold: true
   current_positions: false   # append every frame's position in every other frame (current state)
+  fact_joint: false
   skill_views: all           # none | start | all: those nodes also see the current state through every skill's branch chain

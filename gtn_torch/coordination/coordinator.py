@@ -24,6 +24,12 @@ Beyond the paper (algorithm.md §5, "known gap"):
   the skill there; for a skill of one branch the skill. A choice the operator gave in that scene is
   retried without asking again (the skill, not the choice, failed). Without the rule a confident wrong
   choice loops to the step limit with nobody asked, and the node never learns;
+* learn from success: with ``learn_from_success``, a learning execution that solves its task also teaches
+  every decision the robot made itself there (each confident successor and branch, journaled
+  ``human: false``, ``source: success``), as the solved task teaches its last node ``stop``. A choice that
+  led to the goal is the answer a person would have confirmed; without it a node learns only where it was
+  unsure, so its confidence rises only as far as the bound and the next state a little farther off asks
+  again. A task that fails teaches nothing of its own choices;
 * counts kept apart: network / branch queries, corrections, confident-but-wrong decisions
   (against ``ground_truth`` when available), wrong operator answers.
 
@@ -84,6 +90,8 @@ class CoordinatorConfig:
             to count as the same.
         learn_stop: when the task is solved, add the sample ``(h(s_G, s_G), stop)`` to the last node
             (the plan's final triple, eq. 7) without asking.
+        learn_from_success: beyond the paper: a solved learning execution also teaches the decisions the
+            robot made itself (module docstring; the paper: False).
         checkpoint_every: write a checkpoint every this many episodes (with a journal).
     """
 
@@ -99,6 +107,7 @@ class CoordinatorConfig:
     same_scene_m: float = 0.02
     same_scene_rad: float = 0.25
     learn_stop: bool = True
+    learn_from_success: bool = False
     checkpoint_every: int = 1
 
     def __post_init__(self) -> None:
@@ -133,6 +142,25 @@ class Decision:
     rejected_skill: str | None = None  # asked for a branch, the operator named another skill instead
     decision_s: float = 0.0
     refit_s: float = 0.0
+    feature: Any = None  # what the selector decided on (``h``, ``v`` or the state); None for one branch
+
+    @property
+    def own_choice(self) -> bool:
+        """The robot chose by itself, sure of it (no question, no correction)."""
+        return self.reason == "confident" and not (self.queried or self.corrected)
+
+
+@dataclasses.dataclass
+class _Sample:
+    """One decision to teach without asking: ``answer`` at ``key`` (the node of a ``skill`` decision, the
+    skill of a ``branch`` decision) for ``feature`` in ``state``."""
+
+    step: int
+    kind: str  # "skill" | "branch"
+    key: str
+    answer: str
+    feature: Any
+    state: State
 
 
 @dataclasses.dataclass
@@ -405,6 +433,7 @@ class Coordinator:
             reason=reason,
             novelty=novelty,
             decision_s=time.perf_counter() - t0,
+            feature=x if selector is not None else None,
         )
         explanation = self._explain(selector, x) if selector is not None else None
         event = {k: v for k, v in ctx.items() if k != "learn"}
@@ -523,11 +552,16 @@ class Coordinator:
         node, state = START, initial
         # per execution: (node, scene before, skill, branch, whether the operator gave that choice)
         history: list[tuple[str, State, str, str, bool]] = []
+        own: list[_Sample] = []  # the decisions the robot made itself, taught if the task is solved
         for step in range(cfg.max_steps + 1):
             if self.is_solved(state, goal):
                 res.reason, res.success = "solved", True
-                if learn and cfg.learn_stop and node != START:
-                    self._teach_stop(ep, step, node, state, goal)
+                if learn:
+                    touched = self._learn_unasked(ep, own, "success") if cfg.learn_from_success else set()
+                    if cfg.learn_stop and node != START:
+                        self._teach_stop(ep, step, node, state, goal, refit=False)
+                        touched.add(("skill", node))
+                    self._refit(touched)
                 break
             if step == cfg.max_steps:
                 break
@@ -558,6 +592,10 @@ class Coordinator:
                 break
             self._count(res, branch_decision, "branch")
             branch = branch_decision.choice
+            if edge.own_choice:
+                own.append(_Sample(step, "skill", node, skill, h, state))
+            if branch_decision.own_choice and branch_decision.feature is not None:
+                own.append(_Sample(step, "branch", skill, branch, branch_decision.feature, state))
 
             # ---- execute and observe
             outcome = self.execute_skill(skill, branch, state, goal)
@@ -707,6 +745,25 @@ class Coordinator:
                       candidates=None, human=False, learn=True, **fields)
         self.gtn.add_sample(node, h, STOP, refit=refit)
 
+    def _learn_unasked(self, episode: int, samples: Sequence[_Sample], source: str) -> set[tuple[str, str]]:
+        """Journal (``human: false``, ``source``), then learn, decisions nobody was asked for; refits nothing.
+        Returns the touched selectors as ``(kind, key)`` for :meth:`_refit`."""
+        for s in samples:
+            features = None if isinstance(s.feature, State) else s.feature
+            self._journal(episode=episode, step=s.step, kind=s.kind, node=s.key if s.kind == "skill" else None,
+                          skill=s.key if s.kind == "branch" else None, answer=s.answer, features=features,
+                          state=s.state, candidates=None, human=False, learn=True, source=source)
+            if s.kind == "skill":
+                self.gtn.add_sample(s.key, s.feature, s.answer, refit=False)
+            else:
+                self.branch_selectors[s.key].add_sample(s.feature, s.answer, refit=False)
+        return {(s.kind, s.key) for s in samples}
+
+    def _refit(self, touched: Collection[tuple[str, str]]) -> None:
+        """Refit each touched selector once (the same optimum as refitting after every sample)."""
+        for kind, key in touched:
+            (self.gtn.selector(key) if kind == "skill" else self.branch_selectors[key]).refit()
+
     def note(self, kind: str, **fields: Any) -> None:
         """Journal a line that teaches nothing (``learn: false``), e.g. a bootstrap problem."""
         self._journal(episode=-1, step=0, kind=kind, node=None, skill=None, answer=None, features=None, state=None,
@@ -744,33 +801,22 @@ class Coordinator:
             raise GtnInputError("learn_from_solution: steps is empty (a task solved at its start teaches nothing)")
         if self.config.frozen:
             raise GtnInputError("learn_from_solution: the coordinator is frozen (a test phase learns nothing)")
-        node = START
-        edges, branches = set(), set()
-        record = dict(episode=-1, candidates=None, human=False, learn=True, source=source)
+        node, samples = START, []
         for step, (state, skill, branch) in enumerate(steps):
             self._validate_skill(skill)
             self._validate_branch(skill, branch)
-            h = self.gtn.edge_feature(node, state, goal)
-            self._journal(step=step, kind="skill", node=node, skill=None, answer=skill, features=h, state=state,
-                          **record)
-            self.gtn.add_sample(node, h, skill, refit=False)
-            edges.add(node)
+            samples.append(_Sample(step, "skill", node, skill, self.gtn.edge_feature(node, state, goal), state))
             spec = self.skills[skill]
             if len(spec.branches) > 1:
                 bsel = self.branch_selectors[skill]
                 x = state if bsel.needs_state else self.branch_feature(state, spec)
-                self._journal(step=step, kind="branch", node=None, skill=skill, answer=branch,
-                              features=None if isinstance(x, State) else x, state=state, **record)
-                bsel.add_sample(x, branch, refit=False)
-                branches.add(skill)
+                samples.append(_Sample(step, "branch", skill, branch, x, state))
             node = skill
+        touched = self._learn_unasked(-1, samples, source)
         if self.config.learn_stop:
             self._teach_stop(-1, len(steps), node, final, goal, refit=False, source=source)
-            edges.add(node)
-        for name in edges:
-            self.gtn.selector(name).refit()
-        for name in branches:
-            self.branch_selectors[name].refit()
+            touched.add(("skill", node))
+        self._refit(touched)
         return self.sample_count(steps)
 
     def run(self, instances: Sequence[TaskInstance]) -> list[EpisodeResult]:

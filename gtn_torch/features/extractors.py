@@ -34,6 +34,9 @@ Beyond the paper, switchable (defaults reproduce the paper's features):
   of its rotation's vector part (:func:`fold_transform`). A linear classifier then sees mirror-symmetric
   conditions ("near either wall", "tilted either way", "centre" = small ``|x|`` and ``|y|``) as
   half-spaces; logistic regression stays the learner.
+* ``fact_joint=True`` (every extractor): the facts also as one one-hot over their combinations
+  (:class:`FactEncoder`), so a decision that depends on a conjunction of facts is one weight per
+  combination, and an unseen combination is far from the data.
 * ``EdgeFeature(current_positions=True)``: ``h`` also holds the position of every frame of the node in
   every other one in the current state (:func:`pairwise_positions`, optionally folded), so a node with
   many objects (``start``) sees e.g. where the box sits inside the bin, not only where it must go.
@@ -47,6 +50,7 @@ Beyond the paper, switchable (defaults reproduce the paper's features):
 from __future__ import annotations
 
 import abc
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -150,15 +154,25 @@ def pairwise_positions(poses: torch.Tensor, fold: bool = False) -> torch.Tensor:
     return torch.cat([b, b.abs()]) if fold else b
 
 
+MAX_JOINT = 256  # largest joint one-hot of the facts (FactEncoder(joint=True))
+
+
 class FactEncoder:
     """Discrete facts as numbers, by a declared schema (dict order is the feature order).
 
     ``schema[name]`` is ``"bool"`` (one number, 1/0), ``"number"`` (the value itself) or a sequence of
     categories (one-hot over the declared vocabulary). A fact missing from the state encodes as 0
     (all zeros for a categorical one), i.e. "not known yet". An undeclared value raises.
+
+    ``joint=True`` (beyond the paper) appends one more one-hot: the combination of all bool and
+    categorical facts (a bool true or not; a category or "not known"), ``prod(2 or len(vocab) + 1)``
+    numbers, at most :data:`MAX_JOINT`. A linear row over it can give every combination its own answer
+    (a decision that hangs on a conjunction, "bound for the peg *and* lying", needs no product of weights),
+    and a combination no sample showed is a coordinate the data never set: far from them in the selector's
+    standardised units, so a Bayesian selector is unsure there instead of extrapolating.
     """
 
-    def __init__(self, schema: Mapping[str, Any] | None = None) -> None:
+    def __init__(self, schema: Mapping[str, Any] | None = None, joint: bool = False) -> None:
         self.schema: dict[str, Any] = {}
         for name, kind in (schema or {}).items():
             if kind in ("bool", "number"):
@@ -173,10 +187,25 @@ class FactEncoder:
                     f"fact schema {name!r}: expected 'bool', 'number' or a non-empty list of categories, "
                     f"got {kind!r}"
                 )
+        self.joint = bool(joint)
+        # the joint one-hot's factors: (name, number of values) of every bool and categorical fact
+        self._factors = [(n, 2 if k == "bool" else len(k) + 1) for n, k in self.schema.items() if k != "number"]
+        if self.joint and self.joint_dim > MAX_JOINT:
+            raise GtnInputError(
+                f"fact_joint: the facts {[n for n, _ in self._factors]} have {self.joint_dim} combinations, "
+                f"more than {MAX_JOINT}; turn fact_joint off for this schema"
+            )
+
+    @property
+    def joint_dim(self) -> int:
+        """Size of the joint one-hot (0 without ``joint`` or without bool / categorical facts)."""
+        if not (self.joint and self._factors):
+            return 0
+        return math.prod(k for _, k in self._factors)
 
     @property
     def dim(self) -> int:
-        return sum(len(k) if isinstance(k, list) else 1 for k in self.schema.values())
+        return sum(len(k) if isinstance(k, list) else 1 for k in self.schema.values()) + self.joint_dim
 
     def __call__(self, facts: Mapping[str, Any]) -> torch.Tensor:
         """(dim,) float64 encoding of ``facts``."""
@@ -199,14 +228,25 @@ class FactEncoder:
                     out.append(float(value))
                 except (TypeError, ValueError):
                     raise GtnInputError(f"fact {name!r}: expected a number, got {value!r}") from None
+        if self.joint_dim:
+            index = 0
+            for name, size in self._factors:
+                kind, value = self.schema[name], facts.get(name)
+                code = int(bool(value)) if kind == "bool" else (0 if value is None else kind.index(str(value)) + 1)
+                index = index * size + code
+            joint = [0.0] * self.joint_dim
+            joint[index] = 1.0
+            out.extend(joint)
         return torch.tensor(out, dtype=torch.float64)
 
     def config(self) -> dict:
         return dict(self.schema)
 
     def blocks(self, prefix: str = "fact") -> list[tuple[str, int]]:
-        """``[(f"{prefix}/{name}", size)]`` in feature order (a categorical fact is one block)."""
-        return [(f"{prefix}/{n}", len(k) if isinstance(k, list) else 1) for n, k in self.schema.items()]
+        """``[(f"{prefix}/{name}", size)]`` in feature order (a categorical fact is one block), then
+        ``f"{prefix}/joint"`` with ``joint``."""
+        out = [(f"{prefix}/{n}", len(k) if isinstance(k, list) else 1) for n, k in self.schema.items()]
+        return out + ([(f"{prefix}/joint", self.joint_dim)] if self.joint_dim else [])
 
 
 def _transform_blocks(name: str, rotation: str) -> list[tuple[str, int]]:
@@ -340,6 +380,7 @@ class RelativeFrameChain(FeatureExtractor):
         chain_translation: ``"in_prev"`` (the paper: frame ``j`` in frame ``i``) or ``"in_next"``
             (frame ``i`` in frame ``j``); see the module docstring.
         fold: append :func:`fold_transform` of every transform (6 numbers each) after the chain.
+        fact_joint: append the joint one-hot of the facts (:class:`FactEncoder`, beyond the paper).
     """
 
     name = "relative_frame_chain"
@@ -355,6 +396,7 @@ class RelativeFrameChain(FeatureExtractor):
         canonical_symmetric: bool = False,
         chain_translation: str = "in_prev",
         fold: bool = False,
+        fact_joint: bool = False,
     ) -> None:
         self.object_symmetries = _check_symmetries(object_symmetries)
         if canonical_symmetric:
@@ -362,7 +404,7 @@ class RelativeFrameChain(FeatureExtractor):
         self.rotation = _check_rotation(rotation)
         self.chain_translation = _check_chain_translation(chain_translation)
         self.fold = bool(fold)
-        self.facts = FactEncoder(facts)
+        self.facts = FactEncoder(facts, joint=fact_joint)
         self.include_gripper = bool(include_gripper)
         self.objects_by_node: dict[str, tuple[str, ...]] = {
             name: spec.branch_objects for name, spec in (skills or {}).items()
@@ -426,6 +468,7 @@ class RelativeFrameChain(FeatureExtractor):
             "object_symmetries": dict(self.object_symmetries),
             "chain_translation": self.chain_translation,
             "fold": self.fold,
+            "fact_joint": self.facts.joint,
         }
 
 
@@ -461,6 +504,7 @@ class EdgeFeature(FeatureExtractor):
         fold: bool = False,
         current_positions: bool = False,
         current_pairs: Mapping[str, Sequence[Sequence[str]]] | None = None,
+        fact_joint: bool = False,
     ) -> None:
         self.object_symmetries = _check_symmetries(object_symmetries)
         if translation not in ("world", "body"):
@@ -468,7 +512,7 @@ class EdgeFeature(FeatureExtractor):
         self.translation = translation
         self.rotation = _check_rotation(rotation)
         self.objects_by_node = {str(k): tuple(v) for k, v in objects_by_node.items()}
-        self.facts = FactEncoder(facts)
+        self.facts = FactEncoder(facts, joint=fact_joint)
         self.fold = bool(fold)
         self.current_positions = bool(current_positions)
         # the goal's chain over a node's objects (its chain / chain_dim / chain_blocks; the facts are ours)
@@ -586,6 +630,7 @@ class EdgeFeature(FeatureExtractor):
             "fold": self.fold,
             "current_positions": self.current_positions,
             "current_pairs": {k: [list(p) for p in v] for k, v in self.current_pairs.items()},
+            "fact_joint": self.facts.joint,
         }
 
 
@@ -605,10 +650,11 @@ class FullState(FeatureExtractor):
         facts: Mapping[str, Any] | None = None,
         rotation: str = "quat",
         with_goal: bool = False,
+        fact_joint: bool = False,
     ) -> None:
         self.objects = tuple(objects)
         self.rotation = _check_rotation(rotation)
-        self.facts = FactEncoder(facts)
+        self.facts = FactEncoder(facts, joint=fact_joint)
         self.with_goal = bool(with_goal)
 
     def _one(self, state: State) -> torch.Tensor:
@@ -645,6 +691,7 @@ class FullState(FeatureExtractor):
             "facts": self.facts.config(),
             "rotation": self.rotation,
             "with_goal": self.with_goal,
+            "fact_joint": self.facts.joint,
         }
 
 

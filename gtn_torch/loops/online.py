@@ -342,6 +342,12 @@ class OnlineLearningLoop:
                 counts.setdefault(int(rec["episode"]), [0, 0])[slot] += 1
         return {ep: (n, b) for ep, (n, b) in counts.items()}
 
+    def _journal_samples_from(self, source: str) -> int:
+        """Samples the journal holds from ``source`` (``success``: decisions taught by a solved execution)."""
+        if self.journal_path is None or not self.journal_path.exists():
+            return 0
+        return sum(bool(r.get("learn")) and r.get("source") == source for r in read_journal(self.journal_path))
+
     def summarise(
         self, train: Sequence[EpisodeResult], test: Sequence[EpisodeResult], solution_s: Sequence[float], wall_s: float
     ) -> dict[str, Any]:
@@ -376,6 +382,8 @@ class OnlineLearningLoop:
             "human_inputs_last5": (last["inputs_network"] + last["inputs_branch"]) if last else 0,
             "last_block": last["executions"] if last else None,
             # corrections of confident decisions, and answers that overrode a suggestion above the bound
+            # beyond the paper (coordinator.learn_from_success): the robot's own choices a solved execution taught
+            "success_samples": self._journal_samples_from("success"),
             "corrections": sum(r.skill_corrections + r.branch_corrections + r.suggestion_overrides for r in train),
             "train_task_success": sum(r.success for r in train) / len(train) if train else math.nan,
             "train_confident_wrong": sum(r.confident_wrong_skills + r.confident_wrong_branches for r in train),
