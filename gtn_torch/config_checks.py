@@ -154,7 +154,7 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     Checked: ``seed`` (int), ``threads`` (>= 1), ``task.name`` and ``task.params`` (known keys, the
     application's ranges), ``skills.*`` (executor, ``demos_per_branch >= 1``, ``demo_seed``, fit
     options), ``coordinator.*`` (rho bounds in [0, 1), ``max_steps >= 1``, ``min_samples >= 0``,
-    ``novelty_threshold`` null or > 0, ``checkpoint_every >= 1``), ``loop.*`` (``n_train >= 0``,
+    ``novelty_threshold`` null or > 0, ``checkpoint_every >= 1``, the switches booleans), ``features.*.fact_joint`` (a boolean), ``loop.*`` (``n_train >= 0``,
     ``n_test >= 1``, ``n_ood >= 0``, ``block >= 1``, ``test_mode``, seeds, ``figure_every >= 0``), ``bootstrap.*``
     (``problems >= 0``, ``seed``, ``max_depth >= 1``, ``time_budget_s > 0``), ``method.name``,
     ``coordinator.confirm_below`` (null or in (0, 1)), the edge selector type, and the operator
@@ -201,9 +201,12 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     confirm = _number(cfg, "coordinator.confirm_below", default=None, allow_none=True)
     if confirm is not None and not 0.0 < confirm < 1.0:
         raise GtnInputError(f"config: coordinator.confirm_below must be null or a probability in (0, 1), got {confirm}")
-    for key in ("frozen", "learn_stop", "autonomous"):
+    for key in ("frozen", "learn_stop", "autonomous", "ask_when_no_progress", "learn_from_success"):
         if _get(cfg, f"coordinator.{key}", None) is not None:
             _bool(cfg, f"coordinator.{key}")
+    for group in ("branch", "edge"):
+        if _get(cfg, f"features.{group}.fact_joint", None) is not None:
+            _bool(cfg, f"features.{group}.fact_joint")
 
     _check_known_keys(cfg, "loop", {f.name for f in dataclasses.fields(LoopConfig)})
     _int(cfg, "bootstrap.problems", minimum=0, default=0)

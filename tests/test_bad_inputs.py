@@ -100,6 +100,8 @@ CONFIG_CASES = [
     (["coordinator.confirm_below=1.5"], "coordinator.confirm_below"),
     (["loop.test_mode=exam"], "loop.test_mode"),
     (["loop.block=0"], "loop.block"),
+    (["coordinator.learn_from_success=sometimes"], "coordinator.learn_from_success"),
+    (["features.edge.fact_joint=2"], "features.edge.fact_joint"),
     (["bootstrap.problems=-1"], "bootstrap.problems"),
     (["bootstrap.time_budget_s=0"], "bootstrap.time_budget_s"),
     (["bootstrap.max_depth=0"], "bootstrap.max_depth"),
@@ -127,6 +129,8 @@ def test_bad_config_is_refused_naming_the_key(overrides, key):
         ["selector/edge=logistic", "selector/branch=logistic", "coordinator.novelty_threshold=3.0"],
         ["coordinator.confirm_below=0.3", "loop.test_mode=assisted"],
         ["bootstrap.problems=3"],
+        ["coordinator.learn_from_success=true", "features.edge.fact_joint=true", "features.branch.fact_joint=true"],
+        ["method=ful", "features.edge.fact_joint=true"],
     ],
 )
 def test_good_configs_pass(overrides):
