@@ -152,13 +152,13 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     """Check the main job's configuration; raise :class:`GtnInputError` naming the first bad key.
 
     Checked: ``seed`` (int), ``threads`` (>= 1), ``task.name`` and ``task.params`` (known keys, the
-    application's ranges), ``skills.*`` (executor, ``demos_per_branch >= 1``, ``demo_seed``, fit
-    options), ``coordinator.*`` (rho bounds in [0, 1), ``max_steps >= 1``, ``min_samples >= 0``,
-    ``novelty_threshold`` null or > 0, ``checkpoint_every >= 1``, the switches booleans), ``features.*.fact_joint`` (a boolean), ``loop.*`` (``n_train >= 0``,
-    ``n_test >= 1``, ``n_ood >= 0``, ``block >= 1``, ``test_mode``, seeds, ``figure_every >= 0``), ``bootstrap.*``
-    (``problems >= 0``, ``seed``, ``max_depth >= 1``, ``time_budget_s > 0``), ``method.name``,
-    ``coordinator.confirm_below`` (null or in (0, 1)), the edge selector type, and the operator
-    (``replay`` needs an existing ``operator.path``; ``epsilon`` in [0, 1]).
+    application's ranges), ``skills.*`` (executor, ``demos_per_branch >= 1``, ``demo_seed``, fit options),
+    ``coordinator.*`` (rho bounds in [0, 1), ``max_steps >= 1``, ``min_samples >= 0``, ``novelty_threshold``
+    null or > 0, ``checkpoint_every >= 1``, the switches booleans), ``features.*.fact_joint`` (a boolean),
+    ``loop.*`` (``n_train >= 0``, ``n_test >= 1``, ``n_ood >= 0``, ``block >= 1``, ``test_mode``, seeds,
+    ``figure_every >= 0``), ``bootstrap.*`` (``problems >= 0``, ``seed``, ``max_depth >= 1``,
+    ``time_budget_s > 0``), ``method.name``, ``coordinator.confirm_below`` (null or in (0, 1)), the edge selector
+    type, and the operator (``replay`` needs an existing ``operator.path``; ``epsilon`` in [0, 1]).
     """
     if not isinstance(cfg, Mapping | DictConfig):
         raise GtnInputError(f"config: expected a mapping, got {type(cfg).__name__}")
