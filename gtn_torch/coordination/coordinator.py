@@ -146,8 +146,8 @@ class Decision:
 
     @property
     def own_choice(self) -> bool:
-        """The robot chose by itself, sure of it (no question, no correction)."""
-        return self.reason == "confident" and not (self.queried or self.corrected)
+        """The robot chose by itself, sure of it (a confident decision asks nobody; none corrected it)."""
+        return self.reason == "confident" and not self.corrected
 
 
 @dataclasses.dataclass
@@ -594,7 +594,7 @@ class Coordinator:
             branch = branch_decision.choice
             if edge.own_choice:
                 own.append(_Sample(step, "skill", node, skill, h, state))
-            if branch_decision.own_choice and branch_decision.feature is not None:
+            if branch_decision.own_choice:  # confident: a skill of several branches, so it has a feature
                 own.append(_Sample(step, "branch", skill, branch, branch_decision.feature, state))
 
             # ---- execute and observe

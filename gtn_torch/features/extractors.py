@@ -210,33 +210,33 @@ class FactEncoder:
     def __call__(self, facts: Mapping[str, Any]) -> torch.Tensor:
         """(dim,) float64 encoding of ``facts``."""
         out: list[float] = []
+        joint = 0  # the combination's place in the joint one-hot (bool and categorical facts, schema order)
         for name, kind in self.schema.items():
             value = facts.get(name)
             if isinstance(kind, list):
                 one_hot = [0.0] * len(kind)
+                code = 0
                 if value is not None:
                     if str(value) not in kind:
                         raise GtnInputError(f"fact {name!r}: value {value!r} is not in its vocabulary {kind}")
-                    one_hot[kind.index(str(value))] = 1.0
+                    code = kind.index(str(value)) + 1
+                    one_hot[code - 1] = 1.0
                 out.extend(one_hot)
+                joint = joint * (len(kind) + 1) + code
+            elif kind == "bool":
+                out.append(1.0 if value is not None and bool(value) else 0.0)
+                joint = joint * 2 + int(out[-1])
             elif value is None:
                 out.append(0.0)
-            elif kind == "bool":
-                out.append(1.0 if bool(value) else 0.0)
             else:
                 try:
                     out.append(float(value))
                 except (TypeError, ValueError):
                     raise GtnInputError(f"fact {name!r}: expected a number, got {value!r}") from None
         if self.joint_dim:
-            index = 0
-            for name, size in self._factors:
-                kind, value = self.schema[name], facts.get(name)
-                code = int(bool(value)) if kind == "bool" else (0 if value is None else kind.index(str(value)) + 1)
-                index = index * size + code
-            joint = [0.0] * self.joint_dim
-            joint[index] = 1.0
-            out.extend(joint)
+            one_hot = [0.0] * self.joint_dim
+            one_hot[joint] = 1.0
+            out.extend(one_hot)
         return torch.tensor(out, dtype=torch.float64)
 
     def config(self) -> dict:

@@ -328,12 +328,17 @@ class OnlineLearningLoop:
             progress.update(bar, advance=1, info=f"ok={result.success}")
 
     # --------------------------------------------------------------------------------- summary
-    def _journal_inputs(self) -> dict[int, tuple[int, int]] | None:
-        """Learning-phase human inputs per episode ``{episode: (network, branch)}`` from the journal."""
+    def _journal_records(self) -> list[dict] | None:
+        """The coordinator's journal lines (None without a journal), read once per summary."""
         if self.journal_path is None or not self.journal_path.exists():
             return None
+        return read_journal(self.journal_path)
+
+    @staticmethod
+    def _journal_inputs(records: Sequence[dict]) -> dict[int, tuple[int, int]]:
+        """Learning-phase human inputs per episode ``{episode: (network, branch)}`` from journal lines."""
         counts: dict[int, list[int]] = {}
-        for rec in read_journal(self.journal_path):
+        for rec in records:
             if not (rec.get("human") and rec.get("learn")):
                 continue
             kind = rec.get("kind")
@@ -342,18 +347,13 @@ class OnlineLearningLoop:
                 counts.setdefault(int(rec["episode"]), [0, 0])[slot] += 1
         return {ep: (n, b) for ep, (n, b) in counts.items()}
 
-    def _journal_samples_from(self, source: str) -> int:
-        """Samples the journal holds from ``source`` (``success``: decisions taught by a solved execution)."""
-        if self.journal_path is None or not self.journal_path.exists():
-            return 0
-        return sum(bool(r.get("learn")) and r.get("source") == source for r in read_journal(self.journal_path))
-
     def summarise(
         self, train: Sequence[EpisodeResult], test: Sequence[EpisodeResult], solution_s: Sequence[float], wall_s: float
     ) -> dict[str, Any]:
         cfg = self.config
-        journal = self._journal_inputs()
-        if journal is not None:  # answers given before a crash are in the journal, not in the records
+        records = self._journal_records()
+        if records is not None:  # answers given before a crash are in the journal, not in the records
+            journal = self._journal_inputs(records)
             per_episode = [journal.get(r.episode, (0, 0)) for r in train]
         else:
             per_episode = [
@@ -383,7 +383,7 @@ class OnlineLearningLoop:
             "last_block": last["executions"] if last else None,
             # corrections of confident decisions, and answers that overrode a suggestion above the bound
             # beyond the paper (coordinator.learn_from_success): the robot's own choices a solved execution taught
-            "success_samples": self._journal_samples_from("success"),
+            "success_samples": sum(bool(r.get("learn")) and r.get("source") == "success" for r in records or ()),
             "corrections": sum(r.skill_corrections + r.branch_corrections + r.suggestion_overrides for r in train),
             "train_task_success": sum(r.success for r in train) / len(train) if train else math.nan,
             "train_confident_wrong": sum(r.confident_wrong_skills + r.confident_wrong_branches for r in train),
