@@ -85,14 +85,14 @@ class State:
         except KeyError:
             raise GtnInputError(f"state has no object {name!r}; it has {sorted(self.objects)}") from None
 
-    def same_scene(self, other: State, position_tol: float, rotation_tol: float) -> bool:
+    def same_scene(self, other: State, position_tol: float, rotation_tol: float, gripper: bool = True) -> bool:
         """Whether ``other`` shows the same scene: the same facts, the gripper on the same side of
-        half-closed, and every object within ``position_tol`` (m) and ``rotation_tol`` (rad) of its pose
-        here. The arm's pose is not compared: a skill that failed leaves the objects, not the hand, where
-        they were."""
+        half-closed (unless ``gripper=False``), and every object within ``position_tol`` (m) and
+        ``rotation_tol`` (rad) of its pose here. The arm's pose is not compared: a skill that failed leaves
+        the objects, not the hand, where they were."""
         if self.facts != other.facts or self.objects.keys() != other.objects.keys():
             return False
-        if (self.gripper > 0.5) != (other.gripper > 0.5):
+        if gripper and (self.gripper > 0.5) != (other.gripper > 0.5):
             return False
         if not self.objects:
             return True

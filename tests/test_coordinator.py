@@ -608,6 +608,7 @@ def test_same_scene_against_scipy_angles():
     assert 5 < sum(outcomes) < 35  # both answers are exercised
     assert a.same_scene(a, 1e-12, 1e-12)
     assert not a.same_scene(scene(pos, base_rot, gripper=1.0), 0.02, 0.25)
+    assert a.same_scene(scene(pos, base_rot, gripper=1.0), 0.02, 0.25, gripper=False)
     assert not a.same_scene(scene(pos, base_rot, facts={"standing": False}), 0.02, 0.25)
 
 

@@ -118,24 +118,11 @@ def count_wrong(res: EpisodeResult) -> None:
     res.confident_wrong_branches = sum(1 for s in res.steps if s.branch_correct is False)
 
 
-def _rotation_angle_deg(q0: np.ndarray, q1: np.ndarray) -> float:
-    """Angle (deg) between two wxyz unit quaternions."""
-    d = abs(float(np.dot(q0, q1)))
-    return math.degrees(2.0 * math.acos(min(1.0, d)))
-
-
 def state_changed(before: State, after: State, pos_m: float = 1e-3, rot_deg: float = 1.0) -> bool:
-    """Whether any object moved >= ``pos_m`` or turned >= ``rot_deg``, or a fact changed.
-
-    The robot's pose and the gripper command do not count: a skill that only moves the arm is no step.
-    """
-    if before.facts != after.facts or set(before.objects) != set(after.objects):
-        return True
-    for name, p0 in before.objects.items():
-        a, b = p0.numpy(), after.objects[name].numpy()
-        if np.linalg.norm(a[:3] - b[:3]) >= pos_m or _rotation_angle_deg(a[3:], b[3:]) >= rot_deg:
-            return True
-    return False
+    """Whether any object moved more than ``pos_m`` or turned more than ``rot_deg``, or a fact changed
+    (:meth:`State.same_scene`). The robot's pose and the gripper command do not count: a skill that only
+    moves the arm is no step."""
+    return not before.same_scene(after, pos_m, math.radians(rot_deg), gripper=False)
 
 
 def state_key(state: State, pos_m: float, rot_deg: float) -> tuple:
