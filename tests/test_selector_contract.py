@@ -366,6 +366,50 @@ def test_ard_finds_the_relevant_block_and_explain_adds_up():
     assert sel.block_layout(6)[1] == ("b", 2)  # a refused layout changes nothing
 
 
+def test_block_precision_scale_is_the_prior_of_the_named_blocks():
+    """Without ARD the fact block's prior precision is the prior times its factor (the MAP matches sklearn
+    with those precisions); the group is the name's first component; the setting survives JSON."""
+    X, y, _ = data(7, n=30, d=4)
+    blocks = [["now/a->b/translation", 2], ["fact/face", 2]]
+    sel = BayesianLogisticSelector(blocks=blocks, ard=False, open_set=False, block_precision_scale={"fact": 0.1})
+    sel.fit(X, y)
+    torch.testing.assert_close(sel.alpha, torch.tensor([1.0, 0.1], dtype=torch.float64))
+    Z, prec = _design(sel).numpy(), _prec(sel).numpy()
+    for r, c in enumerate(sel.fit_classes):
+        t = np.array([yi == c for yi in y], dtype=float)
+        clf = LogisticRegression(C=1.0, fit_intercept=False, tol=1e-12, max_iter=100_000).fit(Z / np.sqrt(prec), t)
+        np.testing.assert_allclose(sel.W[r].numpy(), clf.coef_[0] / np.sqrt(prec), atol=1e-5)
+    again = selector_from_state(json.loads(json.dumps(sel.to_json_dict())))
+    assert again.block_precision_scale == {"fact": 0.1}
+    torch.testing.assert_close(again.predict_proba(X[0]), sel.predict_proba(X[0]))
+
+
+def test_a_fact_prior_keeps_chance_pose_coordinates_from_deciding():
+    """One "flip" sample among six lies apart in every pose coordinate and has the fact "top": the evidence
+    cannot tell the fact from the poses. Alike, the poses win (a "top" box at a usual pose: scan; a
+    not-"top" box at the unusual pose: flip); with the facts' wider prior the fact decides both, and
+    neither is sure from one sample."""
+    rng = np.random.default_rng(0)
+    n, frames = 6, 5
+    pose = rng.normal(size=(n, 3 * frames)) * 0.02
+    pose[0] += 0.3
+    face = np.zeros((n, 3))
+    face[:, 1] = 1.0
+    face[0] = [1.0, 0.0, 0.0]
+    X, y = np.concatenate([pose, face], 1), ["flip"] + ["scan"] * (n - 1)
+    blocks = [[f"now/f{i}/translation", 3] for i in range(frames)] + [["fact/barcode_face", 3]]
+    top_usual_pose = np.concatenate([np.zeros(3 * frames), [1.0, 0.0, 0.0]])
+    other_unusual_pose = np.concatenate([np.full(3 * frames, 0.3), [0.0, 1.0, 0.0]])
+    alike = BayesianLogisticSelector(blocks=blocks, scaled_prior=True).fit(X, y)
+    facts_first = BayesianLogisticSelector(blocks=blocks, scaled_prior=True, block_precision_scale={"fact": 0.1})
+    facts_first.fit(X, y)
+    assert alike.predict(top_usual_pose)[0] == "scan" and alike.predict(other_unusual_pose)[0] == "flip"
+    for x, truth in ((top_usual_pose, "flip"), (other_unusual_pose, "scan")):
+        choice, p = facts_first.predict(x)
+        assert choice == truth and 0.5 < p < 0.8
+    assert facts_first.block_relevance()["fact/barcode_face"] > 2 * alike.block_relevance()["fact/barcode_face"]
+
+
 def test_bayesian_bad_hyperparameters():
     with pytest.raises(GtnInputError, match="prior_precision"):
         BayesianLogisticSelector(prior_precision=-1)
@@ -373,6 +417,12 @@ def test_bayesian_bad_hyperparameters():
         BayesianLogisticSelector(blocks=[["a", -1]])
     with pytest.raises(GtnInputError, match="alpha_bounds"):
         BayesianLogisticSelector(alpha_bounds=[2.0, 3.0])
+    with pytest.raises(GtnInputError, match="without '/'"):
+        BayesianLogisticSelector(block_precision_scale={"fact/face": 0.1})
+    with pytest.raises(GtnInputError, match=r"block_precision_scale\['fact'\]"):
+        BayesianLogisticSelector(block_precision_scale={"fact": 0.0})
+    with pytest.raises(GtnInputError, match="mapping"):
+        BayesianLogisticSelector(block_precision_scale=[0.1])
 
 
 # ------------------------------------------------------------------------------- calibration

@@ -51,6 +51,15 @@ and stop driving the decision (and its uncertainty), so a few answers per node g
 that do not matter. A block constant over the samples has no evidence either way (``gamma_b = 0``,
 ``w_b = 0``) and keeps its prior. :meth:`explain` gives each block's contribution to a decision.
 
+**What is relevant a priori.** ``block_precision_scale`` (``{group: factor}``) multiplies the prior
+precision, and ARD's lower bound, of every block whose name begins with ``group/``: ``{"fact": 0.1,
+"goal_fact": 0.1}`` says that a perceived fact is a priori more relevant than one pose's coordinates. Why
+it matters: with one sample of a class among a handful, every coordinate in which that sample happens to
+lie outside the others separates the data as well as the fact that decides it, so the evidence alone
+cannot tell them apart, and a pose block picked by chance makes the next state's decision confidently
+wrong. The prior gives the named fact the benefit of that doubt; the data still switch it off where it
+does not separate the classes (the upper bound is unchanged).
+
 **Fewer samples than coordinates.** The Newton steps and the covariance use Woodbury's n x n form when
 ``n < D`` (:func:`posterior_covariance`): at the start node's 262 coordinates a refit is 5-8 times faster
 (``benchmarks/selector_refit.py``), with the same weights to 1e-14.
@@ -86,6 +95,21 @@ def _blocks_of(blocks: Any) -> list[tuple[str, int]] | None:
     return out
 
 
+def _precision_scales(scales: Any) -> dict[str, float]:
+    if scales is None:
+        return {}
+    if not isinstance(scales, Mapping):
+        raise GtnInputError(f"block_precision_scale: expected a mapping {{group: factor}}, got {scales!r}")
+    out: dict[str, float] = {}
+    for group, factor in scales.items():
+        if not (isinstance(group, str) and group and "/" not in group):
+            raise GtnInputError(f"block_precision_scale: expected group names without '/', got {group!r}")
+        if isinstance(factor, bool) or not (isinstance(factor, (int, float)) and math.isfinite(factor) and factor > 0):
+            raise GtnInputError(f"block_precision_scale[{group!r}]: expected a finite number > 0, got {factor!r}")
+        out[group] = float(factor)
+    return out
+
+
 COMBINE = ("odds", "ovr")
 
 
@@ -112,6 +136,8 @@ class BayesianLogisticSelector(Selector):
         blocks: ``[[name, size], ...]`` covering the feature (or None: one block per coordinate).
         scaled_prior: state the weights' prior for the logit over the data (module docstring; the edge
             selectors' config turns it on).
+        block_precision_scale: ``{group: factor > 0}``: the prior precision and ARD's lower bound of the
+            blocks named ``group/...`` times ``factor`` (module docstring; None: every block alike).
         max_iter, tol: Newton iterations and gradient tolerance (max abs).
         novelty_floor, novelty_per_class: see :class:`Selector` (not needed by this selector).
     """
@@ -131,6 +157,7 @@ class BayesianLogisticSelector(Selector):
         alpha_bounds: Sequence[float] = (0.1, 10.0),
         blocks: Sequence[Sequence[Any]] | None = None,
         scaled_prior: bool = False,
+        block_precision_scale: Mapping[str, float] | None = None,
         max_iter: int = 100,
         tol: float = 1e-9,
         novelty_floor: float = 0.05,
@@ -158,6 +185,7 @@ class BayesianLogisticSelector(Selector):
         self.alpha_bounds = (lo, hi)
         self.blocks = _blocks_of(blocks)
         self.scaled_prior = bool(scaled_prior)
+        self.block_precision_scale = _precision_scales(block_precision_scale)
         self.max_iter = int(max_iter)
         self.tol = float(tol)
         self.fit_classes: list[str] = []
@@ -188,6 +216,7 @@ class BayesianLogisticSelector(Selector):
             "alpha_bounds": list(self.alpha_bounds),
             "blocks": None if self.blocks is None else [list(b) for b in self.blocks],
             "scaled_prior": self.scaled_prior,
+            "block_precision_scale": dict(self.block_precision_scale) or None,
             "max_iter": self.max_iter,
             "tol": self.tol,
             "novelty_floor": self.novelty_floor,
@@ -220,6 +249,11 @@ class BayesianLogisticSelector(Selector):
         """(d,) block number of each coordinate."""
         sizes = [s for _, s in self.block_layout(d)]
         return torch.repeat_interleave(torch.arange(len(sizes)), torch.tensor(sizes, dtype=torch.long))
+
+    def _block_scales(self, d: int) -> torch.Tensor:
+        """(n_blocks,) factor of each block's prior precision (``block_precision_scale``; 1 elsewhere)."""
+        groups = [name.split("/", 1)[0] if "/" in name else None for name, _ in self.block_layout(d)]
+        return torch.tensor([self.block_precision_scale.get(g, 1.0) for g in groups], dtype=torch.float64)
 
     # ----------------------------------------------------------------- fit
     def _standardise(self, X: torch.Tensor) -> torch.Tensor:
@@ -254,9 +288,10 @@ class BayesianLogisticSelector(Selector):
         n_blocks = int(blk.max()) + 1 if d else 0
         # the prior's scale D (module docstring): the mean squared norm of the standardised features
         D = float(Z[:, :d].pow(2).sum(1).mean().clamp_min(1.0)) if (self.scaled_prior and d) else 1.0
-        alpha0 = torch.full((n_blocks,), self.prior_precision * D, dtype=torch.float64)
+        scales = self._block_scales(d) if d else torch.ones(0, dtype=torch.float64)
+        alpha0 = self.prior_precision * D * scales
         alpha = alpha0.clone()
-        lo, hi = self.alpha_bounds[0], self.alpha_bounds[1] * D
+        lo, hi = self.alpha_bounds[0] * scales, torch.full_like(scales, self.alpha_bounds[1] * D)
         W = torch.zeros(T.shape[0], d + 1, dtype=torch.float64)
         iters = self.ard_iters if (self.ard and len(present) >= 2 and d) else 0
         for it in range(iters + 1):
@@ -270,7 +305,7 @@ class BayesianLogisticSelector(Selector):
             gamma = 1.0 - alpha[blk] * torch.diagonal(cov[:K], dim1=-2, dim2=-1)[:, :d]  # (K, d)
             g = torch.zeros(n_blocks, dtype=torch.float64).index_add_(0, blk, gamma.sum(0))
             w2 = torch.zeros(n_blocks, dtype=torch.float64).index_add_(0, blk, W[:K, :d].pow(2).sum(0))
-            new = (g.clamp_min(0.0) / w2.clamp_min(1e-300)).clamp(lo, hi)
+            new = torch.minimum(torch.maximum(g.clamp_min(0.0) / w2.clamp_min(1e-300), lo), hi)
             # a block the data do not inform (constant over the samples: gamma = 0 and w = 0, the update 0 / 0)
             # keeps its prior; rounding would otherwise throw it to either bound
             uninformed = g <= 1e-8 * K * torch.bincount(blk, minlength=n_blocks)

@@ -8,3 +8,4 @@ intercept_precision: 0.3
 scale_floor: 0.05          # feature units: the smallest spread taken as meaningful (5 cm)
 ard: true
 scaled_prior: false        # closed sets separated by a few coordinates (docs/results/tuning.md)
+block_precision_scale: null    # e.g. {fact: 0.1, goal_fact: 0.1}: facts a priori more relevant than a pose's coordinates
