@@ -3,6 +3,8 @@
 # cells over the report seeds of Table I (same problems, same demonstrations); Table I's GTN row is the
 # default, Bayesian selectors (+variant=bayesian reruns it under its own name).
 #   python experiments/run.py experiment=selector_ablation
+#   python experiments/report.py multirun/selector_ablation multirun/table1/assembly/gtn multirun/table1/bin_sorting/gtn \
+#       --out docs/results/selector_ablation
 defaults:
   - override /hydra/launcher: local
 loop:
