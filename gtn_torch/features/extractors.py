@@ -34,6 +34,11 @@ Beyond the paper, switchable (defaults reproduce the paper's features):
   of its rotation's vector part (:func:`fold_transform`). A linear classifier then sees mirror-symmetric
   conditions ("near either wall", "tilted either way", "centre" = small ``|x|`` and ``|y|``) as
   half-spaces; logistic regression stays the learner.
+* ``fold_order=True`` (with ``fold``): every fold also contributes the smaller and the larger of its
+  translation's ``|x|`` and ``|y|`` (:func:`fold_order`). Conditions that a square fixture's quarter turns
+  leave alone become half-spaces too: "in a corner" (both walls near: the smaller is large) and "in the
+  centre" (the larger is small) are conjunctions of two folded half-spaces, which no single row of the
+  fold separates.
 * ``fact_joint=True`` (every extractor): the facts also as one one-hot over their combinations
   (:class:`FactEncoder`), so a decision that depends on a conjunction of facts is one weight per
   combination, and an unseen combination is far from the data.
@@ -135,14 +140,23 @@ def fold_transform(t: torch.Tensor, rotation: str = "quat") -> torch.Tensor:
     return torch.cat([t[..., :3].abs(), vec.abs()], dim=-1)
 
 
-def pairwise_positions(poses: torch.Tensor, fold: bool = False) -> torch.Tensor:
+def fold_order(t: torch.Tensor) -> torch.Tensor:
+    """(..., 2) the smaller and the larger of ``|x|`` and ``|y|`` of translations ``t: (..., >= 2)``
+    (the first two numbers of a transform: the plane of the reference frame, e.g. a bin's floor)."""
+    a = t[..., :2].abs()
+    return torch.stack([a.amin(dim=-1), a.amax(dim=-1)], dim=-1)
+
+
+def pairwise_positions(poses: torch.Tensor, fold: bool = False, order: bool = False) -> torch.Tensor:
     """Position of every frame in every other frame: ``R_j^T (p_i - p_j)`` for ordered ``i != j``.
 
     Args:
         poses: (P, 7) world poses.
         fold: also append the absolute values.
+        order: also append :func:`fold_order` of every position (needs ``fold``).
     Returns:
-        (P (P - 1) * 3,) or twice that with ``fold``; pairs in row-major ``(j, i)`` order.
+        (P (P - 1) * 3,), twice that with ``fold``, plus ``P (P - 1) * 2`` with ``order``; pairs in
+        row-major ``(j, i)`` order.
     """
     P = poses.shape[0]
     if P < 2:
@@ -150,8 +164,19 @@ def pairwise_positions(poses: torch.Tensor, fold: bool = False) -> torch.Tensor:
     j, i = torch.meshgrid(torch.arange(P), torch.arange(P), indexing="ij")
     keep = (i != j).reshape(-1)
     i, j = i.reshape(-1)[keep], j.reshape(-1)[keep]
-    b = quat_apply(quat_conjugate(poses[j, 3:]), poses[i, :3] - poses[j, :3]).reshape(-1)
-    return torch.cat([b, b.abs()]) if fold else b
+    b = quat_apply(quat_conjugate(poses[j, 3:]), poses[i, :3] - poses[j, :3])  # (P (P - 1), 3)
+    if not fold:
+        return b.reshape(-1)
+    parts = [b.reshape(-1), b.abs().reshape(-1)]
+    if order:
+        parts.append(fold_order(b).reshape(-1))
+    return torch.cat(parts)
+
+
+def _check_fold_order(fold: bool, fold_order: bool) -> bool:
+    if fold_order and not fold:
+        raise GtnInputError("fold_order: needs fold=True (it orders the folded translation)")
+    return bool(fold_order)
 
 
 MAX_JOINT = 256  # largest joint one-hot of the facts (FactEncoder(joint=True))
@@ -380,6 +405,7 @@ class RelativeFrameChain(FeatureExtractor):
         chain_translation: ``"in_prev"`` (the paper: frame ``j`` in frame ``i``) or ``"in_next"``
             (frame ``i`` in frame ``j``); see the module docstring.
         fold: append :func:`fold_transform` of every transform (6 numbers each) after the chain.
+        fold_order: then :func:`fold_order` of every transform (2 numbers each; needs ``fold``).
         fact_joint: append the joint one-hot of the facts (:class:`FactEncoder`, beyond the paper).
     """
 
@@ -396,6 +422,7 @@ class RelativeFrameChain(FeatureExtractor):
         canonical_symmetric: bool = False,
         chain_translation: str = "in_prev",
         fold: bool = False,
+        fold_order: bool = False,
         fact_joint: bool = False,
     ) -> None:
         self.object_symmetries = _check_symmetries(object_symmetries)
@@ -404,6 +431,7 @@ class RelativeFrameChain(FeatureExtractor):
         self.rotation = _check_rotation(rotation)
         self.chain_translation = _check_chain_translation(chain_translation)
         self.fold = bool(fold)
+        self.fold_order = _check_fold_order(self.fold, fold_order)
         self.facts = FactEncoder(facts, joint=fact_joint)
         self.include_gripper = bool(include_gripper)
         self.objects_by_node: dict[str, tuple[str, ...]] = {
@@ -413,28 +441,42 @@ class RelativeFrameChain(FeatureExtractor):
 
     def chain(self, state: State, objects: Sequence[str]) -> torch.Tensor:
         """(len(objects) * (3 + rot),) chain of relative transforms between consecutive frames,
-        followed by their folds (``len(objects) * 6``) when ``fold``."""
+        followed by their folds (``len(objects) * 6``) when ``fold`` and their orders
+        (``len(objects) * 2``) when ``fold_order``."""
         frames = [state.ee_pose] + [object_pose(state, o, self.object_symmetries) for o in objects]
         if len(frames) < 2:
             return torch.zeros(0, dtype=torch.float64)
         poses = torch.stack(frames)  # (P+1, 7)
         t = chain_transform(poses[:-1], poses[1:], self.rotation, self.chain_translation)  # (P, 3 + rot)
-        if self.fold:
-            return torch.cat([t.reshape(-1), fold_transform(t, self.rotation).reshape(-1)])
-        return t.reshape(-1)
+        return torch.cat([t.reshape(-1), *self.folds(t)])
+
+    def folds(self, t: torch.Tensor) -> list[torch.Tensor]:
+        """The flat fold (and order) parts of transforms ``t: (P, 3 + rot)``: none without ``fold``."""
+        parts = [fold_transform(t, self.rotation).reshape(-1)] if self.fold else []
+        if self.fold_order:
+            parts.append(fold_order(t).reshape(-1))
+        return parts
+
+    def fold_blocks(self, names: Sequence[str]) -> list[tuple[str, int]]:
+        """Blocks of :meth:`folds` for transforms named ``names``: ``{name}/fold`` (6), ``{name}/order`` (2)."""
+        out = [(f"{p}/fold", 6) for p in names] if self.fold else []
+        return out + ([(f"{p}/order", 2) for p in names] if self.fold_order else [])
+
+    @property
+    def fold_dim(self) -> int:
+        """Numbers :meth:`folds` adds per transform."""
+        return (6 if self.fold else 0) + (2 if self.fold_order else 0)
 
     def chain_blocks(self, objects: Sequence[str], prefix: str = "") -> list[tuple[str, int]]:
         """Blocks of :meth:`chain`: ``"{prefix}{a}->{b}/translation"``, ``.../rotation`` per transform, then
-        ``.../fold`` (6) per transform with ``fold``; frame ``ee`` is the end-effector."""
+        ``.../fold`` (6) per transform with ``fold``, ``.../order`` (2) with ``fold_order``; frame ``ee`` is
+        the end-effector."""
         frames = ["ee", *objects]
         pairs = [f"{prefix}{a}->{b}" for a, b in zip(frames[:-1], frames[1:])]
-        out = [blk for p in pairs for blk in _transform_blocks(p, self.rotation)]
-        if self.fold:
-            out += [(f"{p}/fold", 6) for p in pairs]
-        return out
+        return [blk for p in pairs for blk in _transform_blocks(p, self.rotation)] + self.fold_blocks(pairs)
 
     def chain_dim(self, n_objects: int) -> int:
-        return n_objects * (3 + rotation_dim(self.rotation) + (6 if self.fold else 0))
+        return n_objects * (3 + rotation_dim(self.rotation) + self.fold_dim)
 
     def __call__(
         self, state: State, skill_or_node: SkillSpec | str, goal: State | None = None
@@ -468,6 +510,7 @@ class RelativeFrameChain(FeatureExtractor):
             "object_symmetries": dict(self.object_symmetries),
             "chain_translation": self.chain_translation,
             "fold": self.fold,
+            "fold_order": self.fold_order,
             "fact_joint": self.facts.joint,
         }
 
@@ -487,7 +530,7 @@ class EdgeFeature(FeatureExtractor):
     docstring).
 
     Options beyond the paper (module docstring): ``chain_translation`` and ``fold`` apply to ``v_G``
-    (and ``fold`` to ``h_tG``'s transforms too); ``current_positions`` appends
+    (and ``fold`` / ``fold_order`` to ``h_tG``'s transforms too); ``current_positions`` appends
     :func:`pairwise_positions` of the current robot and node objects (folded with ``fold``).
     """
 
@@ -502,6 +545,7 @@ class EdgeFeature(FeatureExtractor):
         object_symmetries: Mapping[str, str] | None = None,
         chain_translation: str = "in_prev",
         fold: bool = False,
+        fold_order: bool = False,
         current_positions: bool = False,
         current_pairs: Mapping[str, Sequence[Sequence[str]]] | None = None,
         fact_joint: bool = False,
@@ -514,6 +558,7 @@ class EdgeFeature(FeatureExtractor):
         self.objects_by_node = {str(k): tuple(v) for k, v in objects_by_node.items()}
         self.facts = FactEncoder(facts, joint=fact_joint)
         self.fold = bool(fold)
+        self.fold_order = _check_fold_order(self.fold, fold_order)
         self.current_positions = bool(current_positions)
         # the goal's chain over a node's objects (its chain / chain_dim / chain_blocks; the facts are ours)
         self._chain = RelativeFrameChain(
@@ -521,6 +566,7 @@ class EdgeFeature(FeatureExtractor):
             object_symmetries=self.object_symmetries,
             chain_translation=chain_translation,
             fold=fold,
+            fold_order=fold_order,
         )
         self.chain_translation = self._chain.chain_translation
         self.current_pairs = _check_current_pairs(current_pairs, self.objects_by_node)
@@ -573,38 +619,35 @@ class EdgeFeature(FeatureExtractor):
         cur = torch.stack([self._frame(state, o) for o in ("ee", *objects)])  # (1+n, 7)
         tgt = torch.stack([self._frame(goal, o) for o in ("ee", *objects)])
         to_goal = self._to_goal(cur, tgt)  # (1+n, 3 + rot)
-        parts = [to_goal.reshape(-1)]
-        if self.fold:
-            parts.append(fold_transform(to_goal, self.rotation).reshape(-1))
+        parts = [to_goal.reshape(-1), *self._chain.folds(to_goal)]
         parts += [torch.tensor([state.gripper], dtype=torch.float64), self.facts(state.facts)]
         parts += [self._chain.chain(goal, objects), self.facts(goal.facts)]
         if self.current_positions:
-            parts.append(pairwise_positions(cur, self.fold))
+            parts.append(pairwise_positions(cur, self.fold, self.fold_order))
         pairs = self.current_pairs.get(_node_name(skill_or_node), ())
         if pairs:
             frames = {f: self._frame(state, f) for pair in pairs for f in pair}  # each frame once
             a = torch.stack([frames[i] for i, _ in pairs])
             b = torch.stack([frames[j] for _, j in pairs])
             t = chain_transform(a, b, self.rotation, self.chain_translation)  # (len(pairs), 3 + rot)
-            parts.append(t.reshape(-1))
-            if self.fold:
-                parts.append(fold_transform(t, self.rotation).reshape(-1))
+            parts += [t.reshape(-1), *self._chain.folds(t)]
         return torch.cat(parts)
 
     def dim(self, skill_or_node: SkillSpec | str) -> int:
         n = len(_objects_of(skill_or_node, self.objects_by_node))
-        per = 3 + rotation_dim(self.rotation) + (6 if self.fold else 0)
-        pairs = (n + 1) * n * 3 * (2 if self.fold else 1) if self.current_positions else 0
+        per = 3 + rotation_dim(self.rotation) + self._chain.fold_dim
+        pos_per = 3 * (2 if self.fold else 1) + (2 if self.fold_order else 0)
+        pairs = (n + 1) * n * pos_per if self.current_positions else 0
         current = len(self.current_pairs.get(_node_name(skill_or_node), ())) * per
         return (n + 1) * per + 1 + 2 * self.facts.dim + self._chain.chain_dim(n) + pairs + current
 
     def blocks(self, skill_or_node: SkillSpec | str) -> list[tuple[str, int]]:
-        """``to_goal/{frame}/...`` (and ``.../fold``), ``gripper``, ``fact/...``, the goal's chain
-        ``goal/{a}->{b}/...`` and ``goal_fact/...``, then ``pos/{i}_in_{j}`` (and ``pos_abs/...``)."""
+        """``to_goal/{frame}/...`` (and ``.../fold``, ``.../order``), ``gripper``, ``fact/...``, the goal's
+        chain ``goal/{a}->{b}/...`` and ``goal_fact/...``, then ``pos/{i}_in_{j}`` (and ``pos_abs/...``,
+        ``pos_order/...``), then the current pairs ``now/{a}->{b}/...``."""
         frames = ["ee", *_objects_of(skill_or_node, self.objects_by_node)]
         out = [blk for f in frames for blk in _transform_blocks(f"to_goal/{f}", self.rotation)]
-        if self.fold:
-            out += [(f"to_goal/{f}/fold", 6) for f in frames]
+        out += self._chain.fold_blocks([f"to_goal/{f}" for f in frames])
         out += [("gripper", 1), *self.facts.blocks("fact")]
         out += self._chain.chain_blocks(frames[1:], prefix="goal/") + self.facts.blocks("goal_fact")
         if self.current_positions and len(frames) > 1:
@@ -612,11 +655,11 @@ class EdgeFeature(FeatureExtractor):
             out += [(f"pos/{p}", 3) for p in pairs]
             if self.fold:
                 out += [(f"pos_abs/{p}", 3) for p in pairs]
+            if self.fold_order:
+                out += [(f"pos_order/{p}", 2) for p in pairs]
         current = [f"now/{a}->{b}" for a, b in self.current_pairs.get(_node_name(skill_or_node), ())]
         out += [blk for p in current for blk in _transform_blocks(p, self.rotation)]
-        if self.fold:
-            out += [(f"{p}/fold", 6) for p in current]
-        return out
+        return out + self._chain.fold_blocks(current)
 
     def config(self) -> dict:
         return {
@@ -628,6 +671,7 @@ class EdgeFeature(FeatureExtractor):
             "object_symmetries": dict(self.object_symmetries),
             "chain_translation": self.chain_translation,
             "fold": self.fold,
+            "fold_order": self.fold_order,
             "current_positions": self.current_positions,
             "current_pairs": {k: [list(p) for p in v] for k, v in self.current_pairs.items()},
             "fact_joint": self.facts.joint,
