@@ -386,58 +386,68 @@ def test_chain_in_next_fold_against_homogeneous_matrices():
     np.testing.assert_allclose(paper[:7].numpy(), ref_relative(frames[0], frames[1]), atol=1e-10)
 
 
-def test_fold_order_is_the_sorted_folded_plane_and_makes_a_corner_a_half_space():
-    """``fold_order`` appends min / max of |x|, |y| of every folded transform (chain, to-goal, current
-    pairs), checked against numpy's sort of the fold; with it "in a corner of a square bin" (both |x| and
-    |y| above a bound: a conjunction no row of the fold separates) is one half-space of the feature."""
+def test_fold_order_sorts_the_folded_plane_of_square_frames_and_makes_a_corner_a_half_space():
+    """``fold_order=[frames]`` appends min / max of |x|, |y| of every folded translation expressed in one of
+    those frames (chain, current pairs, current positions), checked against numpy's sort of the fold; other
+    transforms get none. With it, "in a corner of a square bin" (both |x| and |y| above a bound: a
+    conjunction no row of the fold separates) is one half-space of the feature."""
     rng = np.random.default_rng(15)
     s, g = rand_state(rng), rand_state(rng)
     plain = RelativeFrameChain(SKILLS, facts=FACTS, chain_translation="in_next", fold=True)
-    chain = RelativeFrameChain(SKILLS, facts=FACTS, chain_translation="in_next", fold=True, fold_order=True)
+    chain = RelativeFrameChain(SKILLS, facts=FACTS, chain_translation="in_next", fold=True, fold_order=["peg"])
     v0, v = plain(s, "attach"), chain(s, "attach")
-    assert v.shape == (chain.dim("attach"),) == (2 * 7 + 2 * 6 + 2 * 2 + 5,)
+    assert v.shape == (chain.dim("attach"),) == (2 * 7 + 2 * 6 + 2 + 5,)
     torch.testing.assert_close(v[:26], v0[:26])
-    folds = v0[14:26].reshape(2, 6)[:, :2].numpy()
-    np.testing.assert_allclose(v[26:30].reshape(2, 2).numpy(), np.sort(folds, axis=1))
-    assert [n for n, _ in chain.blocks("attach")][6:8] == ["ee->cap/order", "cap->peg/order"]
+    cap_in_peg = v0[20:22].numpy()  # the fold of cap -> peg (in_next: the cap in the peg's frame)
+    np.testing.assert_allclose(v[26:28].numpy(), np.sort(cap_in_peg))
+    assert [n for n, _ in chain.blocks("attach")][6] == "cap->peg/order"
+    prev = RelativeFrameChain(SKILLS, facts=FACTS, fold=True, fold_order=["cap"])(s, "attach")
+    np.testing.assert_allclose(prev[26:28].numpy(), np.sort(np.abs(prev[7:9].numpy())))  # in_prev: peg in cap
     for kwargs, node in (({"skill_views": "all"}, "attach"), ({"current_positions": True}, "start")):
-        base = EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, **kwargs)
-        edge = EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, fold_order=True, **kwargs)
+        base = EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, chain_translation="in_next", **kwargs)
+        edge = EdgeFeature.for_skills(
+            SKILLS, facts=FACTS, fold=True, chain_translation="in_next", fold_order=["peg"], **kwargs
+        )
         h0, h = base(s, node, g), edge(s, node, g)
-        assert h.shape == (edge.dim(node),) and edge.dim(node) == sum(n for _, n in edge.blocks(node))
-        at = {name: i for name, i in zip(*_offsets(edge.blocks(node)), strict=True)}
-        at0 = {name: i for name, i in zip(*_offsets(base.blocks(node)), strict=True)}
+        assert h.shape == (edge.dim(node),)
+        at, at0 = _offsets(edge.blocks(node)), _offsets(base.blocks(node))
         for name, size in base.blocks(node):  # every number of the plain feature is still there
             torch.testing.assert_close(h[at[name] : at[name] + size], h0[at0[name] : at0[name] + size])
-        orders = [(n, k) for n, k in edge.blocks(node) if "order" in n]
-        assert orders and all(k == 2 for _, k in orders)
-        for name, _ in orders:
+        orders = [n for n, k in edge.blocks(node) if "order" in n]
+        assert orders and all(n.endswith("->peg/order") or n.endswith("_in_peg") for n in orders), orders
+        for name in orders:
             src = name.replace("pos_order/", "pos_abs/") if name.startswith("pos_order/") else name[:-5] + "fold"
-            ref = np.sort(h0[at0[src] : at0[src] + 2].numpy())
-            np.testing.assert_allclose(h[at[name] : at[name] + 2].numpy(), ref, atol=1e-12)
+            np.testing.assert_allclose(
+                h[at[name] : at[name] + 2].numpy(), np.sort(h0[at0[src] : at0[src] + 2].numpy()), atol=1e-12
+            )
         torch.testing.assert_close(extractor_from_config(edge.config())(s, node, g), h)
     # a corner of a square bin of half-width 0.2 m: |x| > 0.15 and |y| > 0.15
     xy = rng.uniform(-0.2, 0.2, size=(4000, 2))
     corner = np.all(np.abs(xy) > 0.15, axis=1)
-    t = torch.tensor(np.c_[xy, np.zeros(len(xy))])
-    assert np.array_equal(fold_order(t)[:, 0].numpy() > 0.15, corner)
+    assert np.array_equal(fold_order(torch.tensor(np.c_[xy, np.zeros(len(xy))]))[:, 0].numpy() > 0.15, corner)
     fold = np.abs(xy)
     best = max(  # the best single row w . |xy| > c of the fold alone misclassifies some
         np.mean((fold @ np.array([np.cos(a), np.sin(a)]) > c) == corner)
-        for a in np.linspace(0, np.pi / 2, 46) for c in np.linspace(0, 0.3, 61)
+        for a in np.linspace(0, np.pi / 2, 46)
+        for c in np.linspace(0, 0.3, 61)
     )
     assert best < 0.99
+    for bad in (True, "peg", [1]):
+        with pytest.raises(GtnInputError, match="fold_order"):
+            RelativeFrameChain(SKILLS, facts=FACTS, fold=True, fold_order=bad)
     with pytest.raises(GtnInputError, match="fold_order"):
-        EdgeFeature.for_skills(SKILLS, facts=FACTS, fold_order=True)
+        EdgeFeature.for_skills(SKILLS, facts=FACTS, fold_order=["peg"])
+    with pytest.raises(GtnInputError, match=r"fold_order: \['bin'\] are not frames"):
+        EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, fold_order=["peg", "bin"])
 
 
-def _offsets(blocks):
-    names, starts, i = [], [], 0
+def _offsets(blocks) -> dict[str, int]:
+    """Block name -> its first index in the feature."""
+    out, i = {}, 0
     for name, size in blocks:
-        names.append(name)
-        starts.append(i)
+        out[name] = i
         i += size
-    return names, starts
+    return out
 
 
 def test_context_objects_extend_the_branch_chain_only():
@@ -562,9 +572,9 @@ EXTRACTOR_VARIANTS = [
     lambda: (FullState(["cap", "peg"], facts=FACTS, with_goal=True), "pick", True),
     lambda: (RelativeFrameChain(SKILLS, facts=FACTS, fold=True, fact_joint=True), "pick", False),
     lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, skill_views="all", fact_joint=True), "pick", True),
-    lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, fold_order=True, current_positions=True,
-                                    skill_views="all"), "start", True),
-    lambda: (RelativeFrameChain(SKILLS, facts=FACTS, fold=True, fold_order=True), "attach", False),
+    lambda: (EdgeFeature.for_skills(SKILLS, facts=FACTS, fold=True, fold_order=["peg", "ee"],
+                                    current_positions=True, skill_views="all"), "start", True),
+    lambda: (RelativeFrameChain(SKILLS, facts=FACTS, fold=True, fold_order=["cap"]), "attach", False),
 ]
 
 

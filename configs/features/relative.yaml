@@ -12,9 +12,10 @@ branch:
   # success 0.88 -> 0.98 (assembly), 0.97 -> 0.97 (bin sorting), confident-but-wrong 22 -> 14 / 23 -> 21.
   chain_translation: in_next
   fold: true
-  # beyond the paper: with fold, also min and max of |x|, |y| of every folded transform, so "in a
-  # corner" (both walls near) and "in the centre" (no wall near) of a square fixture are half-spaces
-  fold_order: false
+  # beyond the paper: with fold, also min and max of |x|, |y| of every folded translation in a square
+  # fixture's frame, so "in a corner" (both walls near) and "in the centre" (no wall near) are
+  # half-spaces; the task names its square fixtures
+  fold_order: ${oc.select:task.square_fixtures,[]}
   fact_joint: false       # beyond the paper: append the facts' combination as one one-hot
 edge:
   _target_: gtn_torch.features.factories.edge_feature
@@ -24,7 +25,7 @@ edge:
   canonical_symmetric: true
   chain_translation: in_next
   fold: true
-  fold_order: false          # as for branch
+  fold_order: ${oc.select:task.square_fixtures,[]}   # as for branch
   current_positions: false   # append every frame's position in every other frame (current state)
   fact_joint: false
   skill_views: all           # none | start | all: those nodes also see the current state through every skill's branch chain

@@ -7,4 +7,7 @@ params:
   p_opening_left: 0.5
   lying_cone_deg: 40.0
   xy_jitter: 1.0
+# Fixtures whose footprint is square (x and y interchangeable): their frames get ordered folds
+# (features.*.fold_order).
+square_fixtures: [peg, pallet]
 paper_inputs_per_block: {skill: [16, 12, 5, 2], branch: [4, 2, 1, 0]}

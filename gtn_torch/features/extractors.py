@@ -34,11 +34,12 @@ Beyond the paper, switchable (defaults reproduce the paper's features):
   of its rotation's vector part (:func:`fold_transform`). A linear classifier then sees mirror-symmetric
   conditions ("near either wall", "tilted either way", "centre" = small ``|x|`` and ``|y|``) as
   half-spaces; logistic regression stays the learner.
-* ``fold_order=True`` (with ``fold``): every fold also contributes the smaller and the larger of its
-  translation's ``|x|`` and ``|y|`` (:func:`fold_order`). Conditions that a square fixture's quarter turns
-  leave alone become half-spaces too: "in a corner" (both walls near: the smaller is large) and "in the
-  centre" (the larger is small) are conjunctions of two folded half-spaces, which no single row of the
-  fold separates.
+* ``fold_order=[frames]`` (with ``fold``; the application's square fixtures): a fold whose translation is
+  expressed in one of these frames also contributes the smaller and the larger of its ``|x|`` and ``|y|``
+  (:func:`fold_order`). Conditions that a square fixture's quarter turns leave alone become half-spaces
+  too: "in a corner" (both walls near: the smaller is large) and "in the centre" (the larger is small) are
+  conjunctions of two folded half-spaces, which no single row of the fold separates. Other frames gain
+  nothing: in a rectangle, |x| and |y| measure different things.
 * ``fact_joint=True`` (every extractor): the facts also as one one-hot over their combinations
   (:class:`FactEncoder`), so a decision that depends on a conjunction of facts is one weight per
   combination, and an unseen combination is far from the data.
@@ -147,15 +148,17 @@ def fold_order(t: torch.Tensor) -> torch.Tensor:
     return torch.stack([a.amin(dim=-1), a.amax(dim=-1)], dim=-1)
 
 
-def pairwise_positions(poses: torch.Tensor, fold: bool = False, order: bool = False) -> torch.Tensor:
+def pairwise_positions(
+    poses: torch.Tensor, fold: bool = False, order: Sequence[bool] | None = None
+) -> torch.Tensor:
     """Position of every frame in every other frame: ``R_j^T (p_i - p_j)`` for ordered ``i != j``.
 
     Args:
         poses: (P, 7) world poses.
         fold: also append the absolute values.
-        order: also append :func:`fold_order` of every position (needs ``fold``).
+        order: (P,) per frame ``j``: also append :func:`fold_order` of the positions in it (with ``fold``).
     Returns:
-        (P (P - 1) * 3,), twice that with ``fold``, plus ``P (P - 1) * 2`` with ``order``; pairs in
+        (P (P - 1) * 3,), twice that with ``fold``, then 2 per position in an ``order`` frame; pairs in
         row-major ``(j, i)`` order.
     """
     P = poses.shape[0]
@@ -168,15 +171,26 @@ def pairwise_positions(poses: torch.Tensor, fold: bool = False, order: bool = Fa
     if not fold:
         return b.reshape(-1)
     parts = [b.reshape(-1), b.abs().reshape(-1)]
-    if order:
-        parts.append(fold_order(b).reshape(-1))
+    if order is not None and any(order):
+        parts.append(fold_order(b[torch.tensor(list(order))[j]]).reshape(-1))
     return torch.cat(parts)
 
 
-def _check_fold_order(fold: bool, fold_order: bool) -> bool:
-    if fold_order and not fold:
+def _check_fold_order(fold: bool, frames: Sequence[str] | None) -> tuple[str, ...]:
+    if frames is None:
+        return ()
+    if isinstance(frames, str | bool) or not all(isinstance(f, str) for f in frames):
+        raise GtnInputError(f"fold_order: expected a list of frame names (square fixtures), got {frames!r}")
+    if frames and not fold:
         raise GtnInputError("fold_order: needs fold=True (it orders the folded translation)")
-    return bool(fold_order)
+    return tuple(frames)
+
+
+def _check_frames_known(frames: Sequence[str], objects_by_node: Mapping[str, Sequence[str]]) -> None:
+    known = {"ee"} | {o for objs in objects_by_node.values() for o in objs}
+    unknown = sorted(set(frames) - known)
+    if unknown and objects_by_node:
+        raise GtnInputError(f"fold_order: {unknown} are not frames of any node; known: {sorted(known)}")
 
 
 MAX_JOINT = 256  # largest joint one-hot of the facts (FactEncoder(joint=True))
@@ -405,7 +419,8 @@ class RelativeFrameChain(FeatureExtractor):
         chain_translation: ``"in_prev"`` (the paper: frame ``j`` in frame ``i``) or ``"in_next"``
             (frame ``i`` in frame ``j``); see the module docstring.
         fold: append :func:`fold_transform` of every transform (6 numbers each) after the chain.
-        fold_order: then :func:`fold_order` of every transform (2 numbers each; needs ``fold``).
+        fold_order: frames (square fixtures) whose transforms' translations also give
+            :func:`fold_order` (2 numbers each, after the folds; needs ``fold``).
         fact_joint: append the joint one-hot of the facts (:class:`FactEncoder`, beyond the paper).
     """
 
@@ -422,7 +437,7 @@ class RelativeFrameChain(FeatureExtractor):
         canonical_symmetric: bool = False,
         chain_translation: str = "in_prev",
         fold: bool = False,
-        fold_order: bool = False,
+        fold_order: Sequence[str] | None = None,
         fact_joint: bool = False,
     ) -> None:
         self.object_symmetries = _check_symmetries(object_symmetries)
@@ -438,45 +453,49 @@ class RelativeFrameChain(FeatureExtractor):
             name: spec.branch_objects for name, spec in (skills or {}).items()
         }
         self.objects_by_node.update({k: tuple(v) for k, v in (objects_by_node or {}).items()})
+        _check_frames_known(self.fold_order, self.objects_by_node)
 
     def chain(self, state: State, objects: Sequence[str]) -> torch.Tensor:
         """(len(objects) * (3 + rot),) chain of relative transforms between consecutive frames,
         followed by their folds (``len(objects) * 6``) when ``fold`` and their orders
-        (``len(objects) * 2``) when ``fold_order``."""
+        (2 each) for translations in a ``fold_order`` frame."""
         frames = [state.ee_pose] + [object_pose(state, o, self.object_symmetries) for o in objects]
         if len(frames) < 2:
             return torch.zeros(0, dtype=torch.float64)
         poses = torch.stack(frames)  # (P+1, 7)
         t = chain_transform(poses[:-1], poses[1:], self.rotation, self.chain_translation)  # (P, 3 + rot)
-        return torch.cat([t.reshape(-1), *self.folds(t)])
+        return torch.cat([t.reshape(-1), *self.folds(t, self.translation_frames(["ee", *objects]))])
 
-    def folds(self, t: torch.Tensor) -> list[torch.Tensor]:
-        """The flat fold (and order) parts of transforms ``t: (P, 3 + rot)``: none without ``fold``."""
+    def translation_frames(self, frames: Sequence[str]) -> list[str]:
+        """The frame each chain transform of ``frames`` expresses its translation in (``chain_translation``)."""
+        return list(frames[1:] if self.chain_translation == "in_next" else frames[:-1])
+
+    def folds(self, t: torch.Tensor, frames: Sequence[str | None]) -> list[torch.Tensor]:
+        """The flat fold and order parts of transforms ``t: (P, 3 + rot)`` whose translations are expressed
+        in ``frames`` (P,) (None: the world): none without ``fold``."""
         parts = [fold_transform(t, self.rotation).reshape(-1)] if self.fold else []
-        if self.fold_order:
-            parts.append(fold_order(t).reshape(-1))
+        square = [f in self.fold_order for f in frames]
+        if any(square):
+            parts.append(fold_order(t[torch.tensor(square)]).reshape(-1))
         return parts
 
-    def fold_blocks(self, names: Sequence[str]) -> list[tuple[str, int]]:
-        """Blocks of :meth:`folds` for transforms named ``names``: ``{name}/fold`` (6), ``{name}/order`` (2)."""
+    def fold_blocks(self, names: Sequence[str], frames: Sequence[str | None]) -> list[tuple[str, int]]:
+        """Blocks of :meth:`folds` for transforms named ``names``: ``{name}/fold`` (6) each, ``{name}/order``
+        (2) for those expressed in a ``fold_order`` frame."""
         out = [(f"{p}/fold", 6) for p in names] if self.fold else []
-        return out + ([(f"{p}/order", 2) for p in names] if self.fold_order else [])
-
-    @property
-    def fold_dim(self) -> int:
-        """Numbers :meth:`folds` adds per transform."""
-        return (6 if self.fold else 0) + (2 if self.fold_order else 0)
+        return out + [(f"{p}/order", 2) for p, f in zip(names, frames, strict=True) if f in self.fold_order]
 
     def chain_blocks(self, objects: Sequence[str], prefix: str = "") -> list[tuple[str, int]]:
         """Blocks of :meth:`chain`: ``"{prefix}{a}->{b}/translation"``, ``.../rotation`` per transform, then
-        ``.../fold`` (6) per transform with ``fold``, ``.../order`` (2) with ``fold_order``; frame ``ee`` is
-        the end-effector."""
+        ``.../fold`` (6) per transform with ``fold``, ``.../order`` (2) per transform in a ``fold_order``
+        frame; frame ``ee`` is the end-effector."""
         frames = ["ee", *objects]
         pairs = [f"{prefix}{a}->{b}" for a, b in zip(frames[:-1], frames[1:])]
-        return [blk for p in pairs for blk in _transform_blocks(p, self.rotation)] + self.fold_blocks(pairs)
+        out = [blk for p in pairs for blk in _transform_blocks(p, self.rotation)]
+        return out + self.fold_blocks(pairs, self.translation_frames(frames))
 
-    def chain_dim(self, n_objects: int) -> int:
-        return n_objects * (3 + rotation_dim(self.rotation) + self.fold_dim)
+    def chain_dim(self, objects: Sequence[str]) -> int:
+        return sum(size for _, size in self.chain_blocks(objects))
 
     def __call__(
         self, state: State, skill_or_node: SkillSpec | str, goal: State | None = None
@@ -489,8 +508,8 @@ class RelativeFrameChain(FeatureExtractor):
         return torch.cat(parts)
 
     def dim(self, skill_or_node: SkillSpec | str) -> int:
-        n = len(_objects_of(skill_or_node, self.objects_by_node, with_context=True))
-        return self.chain_dim(n) + int(self.include_gripper) + self.facts.dim
+        objects = _objects_of(skill_or_node, self.objects_by_node, with_context=True)
+        return self.chain_dim(objects) + int(self.include_gripper) + self.facts.dim
 
     def blocks(
         self, skill_or_node: SkillSpec | str, prefix: str = "", fact_prefix: str = "fact"
@@ -510,7 +529,7 @@ class RelativeFrameChain(FeatureExtractor):
             "object_symmetries": dict(self.object_symmetries),
             "chain_translation": self.chain_translation,
             "fold": self.fold,
-            "fold_order": self.fold_order,
+            "fold_order": list(self.fold_order),
             "fact_joint": self.facts.joint,
         }
 
@@ -530,8 +549,9 @@ class EdgeFeature(FeatureExtractor):
     docstring).
 
     Options beyond the paper (module docstring): ``chain_translation`` and ``fold`` apply to ``v_G``
-    (and ``fold`` / ``fold_order`` to ``h_tG``'s transforms too); ``current_positions`` appends
-    :func:`pairwise_positions` of the current robot and node objects (folded with ``fold``).
+    (and ``fold`` to ``h_tG``'s transforms too, ``fold_order`` with ``translation="body"``, where each
+    object's goal offset is in its own frame); ``current_positions`` appends :func:`pairwise_positions` of
+    the current robot and node objects (folded with ``fold``).
     """
 
     name = "edge_feature"
@@ -545,7 +565,7 @@ class EdgeFeature(FeatureExtractor):
         object_symmetries: Mapping[str, str] | None = None,
         chain_translation: str = "in_prev",
         fold: bool = False,
-        fold_order: bool = False,
+        fold_order: Sequence[str] | None = None,
         current_positions: bool = False,
         current_pairs: Mapping[str, Sequence[Sequence[str]]] | None = None,
         fact_joint: bool = False,
@@ -570,6 +590,7 @@ class EdgeFeature(FeatureExtractor):
         )
         self.chain_translation = self._chain.chain_translation
         self.current_pairs = _check_current_pairs(current_pairs, self.objects_by_node)
+        _check_frames_known(self.fold_order, self.objects_by_node)
 
     @classmethod
     def for_skills(
@@ -619,27 +640,30 @@ class EdgeFeature(FeatureExtractor):
         cur = torch.stack([self._frame(state, o) for o in ("ee", *objects)])  # (1+n, 7)
         tgt = torch.stack([self._frame(goal, o) for o in ("ee", *objects)])
         to_goal = self._to_goal(cur, tgt)  # (1+n, 3 + rot)
-        parts = [to_goal.reshape(-1), *self._chain.folds(to_goal)]
+        parts = [to_goal.reshape(-1), *self._chain.folds(to_goal, self._to_goal_frames(objects))]
         parts += [torch.tensor([state.gripper], dtype=torch.float64), self.facts(state.facts)]
         parts += [self._chain.chain(goal, objects), self.facts(goal.facts)]
         if self.current_positions:
-            parts.append(pairwise_positions(cur, self.fold, self.fold_order))
+            parts.append(pairwise_positions(cur, self.fold, [f in self.fold_order for f in ("ee", *objects)]))
         pairs = self.current_pairs.get(_node_name(skill_or_node), ())
         if pairs:
             frames = {f: self._frame(state, f) for pair in pairs for f in pair}  # each frame once
             a = torch.stack([frames[i] for i, _ in pairs])
             b = torch.stack([frames[j] for _, j in pairs])
             t = chain_transform(a, b, self.rotation, self.chain_translation)  # (len(pairs), 3 + rot)
-            parts += [t.reshape(-1), *self._chain.folds(t)]
+            parts += [t.reshape(-1), *self._chain.folds(t, self._pair_frames(pairs))]
         return torch.cat(parts)
 
+    def _to_goal_frames(self, objects: Sequence[str]) -> list[str | None]:
+        """The frame each ``to_goal`` translation is expressed in: the world, or the frame itself (body)."""
+        frames = ["ee", *objects]
+        return list(frames) if self.translation == "body" else [None] * len(frames)
+
+    def _pair_frames(self, pairs: Sequence[Sequence[str]]) -> list[str]:
+        return [b if self.chain_translation == "in_next" else a for a, b in pairs]
+
     def dim(self, skill_or_node: SkillSpec | str) -> int:
-        n = len(_objects_of(skill_or_node, self.objects_by_node))
-        per = 3 + rotation_dim(self.rotation) + self._chain.fold_dim
-        pos_per = 3 * (2 if self.fold else 1) + (2 if self.fold_order else 0)
-        pairs = (n + 1) * n * pos_per if self.current_positions else 0
-        current = len(self.current_pairs.get(_node_name(skill_or_node), ())) * per
-        return (n + 1) * per + 1 + 2 * self.facts.dim + self._chain.chain_dim(n) + pairs + current
+        return sum(size for _, size in self.blocks(skill_or_node))
 
     def blocks(self, skill_or_node: SkillSpec | str) -> list[tuple[str, int]]:
         """``to_goal/{frame}/...`` (and ``.../fold``, ``.../order``), ``gripper``, ``fact/...``, the goal's
@@ -647,19 +671,21 @@ class EdgeFeature(FeatureExtractor):
         ``pos_order/...``), then the current pairs ``now/{a}->{b}/...``."""
         frames = ["ee", *_objects_of(skill_or_node, self.objects_by_node)]
         out = [blk for f in frames for blk in _transform_blocks(f"to_goal/{f}", self.rotation)]
-        out += self._chain.fold_blocks([f"to_goal/{f}" for f in frames])
+        out += self._chain.fold_blocks([f"to_goal/{f}" for f in frames], self._to_goal_frames(frames[1:]))
         out += [("gripper", 1), *self.facts.blocks("fact")]
         out += self._chain.chain_blocks(frames[1:], prefix="goal/") + self.facts.blocks("goal_fact")
         if self.current_positions and len(frames) > 1:
-            pairs = [f"{frames[i]}_in_{frames[j]}" for j in range(len(frames)) for i in range(len(frames)) if i != j]
+            ij = [(i, j) for j in range(len(frames)) for i in range(len(frames)) if i != j]
+            pairs = [f"{frames[i]}_in_{frames[j]}" for i, j in ij]
             out += [(f"pos/{p}", 3) for p in pairs]
             if self.fold:
                 out += [(f"pos_abs/{p}", 3) for p in pairs]
-            if self.fold_order:
-                out += [(f"pos_order/{p}", 2) for p in pairs]
-        current = [f"now/{a}->{b}" for a, b in self.current_pairs.get(_node_name(skill_or_node), ())]
+                square = [frames[j] in self.fold_order for _, j in ij]
+                out += [(f"pos_order/{p}", 2) for p, sq in zip(pairs, square, strict=True) if sq]
+        pairs = self.current_pairs.get(_node_name(skill_or_node), ())
+        current = [f"now/{a}->{b}" for a, b in pairs]
         out += [blk for p in current for blk in _transform_blocks(p, self.rotation)]
-        return out + self._chain.fold_blocks(current)
+        return out + self._chain.fold_blocks(current, self._pair_frames(pairs))
 
     def config(self) -> dict:
         return {
@@ -671,7 +697,7 @@ class EdgeFeature(FeatureExtractor):
             "object_symmetries": dict(self.object_symmetries),
             "chain_translation": self.chain_translation,
             "fold": self.fold,
-            "fold_order": self.fold_order,
+            "fold_order": list(self.fold_order),
             "current_positions": self.current_positions,
             "current_pairs": {k: [list(p) for p in v] for k, v in self.current_pairs.items()},
             "fact_joint": self.facts.joint,

@@ -4,7 +4,7 @@
 _target_: gtn_torch.selectors.factories.bayesian_selector_factory
 _partial_: true
 prior_precision: 1.0
-intercept_precision: 0.3
+intercept_precision: 0.03       # wide: a one-vs-rest row of a many-branch skill needs an intercept far below zero (docs/results/tuning.md)
 scale_floor: 0.05          # feature units: the smallest spread taken as meaningful (5 cm)
 ard: true
 scaled_prior: false        # closed sets separated by a few coordinates (docs/results/tuning.md)

@@ -3,7 +3,7 @@
 selector_type: BayesianLogisticSelector
 params:
   prior_precision: 1.0
-  intercept_precision: 0.3
+  intercept_precision: 0.1    # wide enough that one answer makes a one-successor node sure near its state (docs/results/tuning.md)
   scale_floor: 0.05
   open_set: true
   ard: true
