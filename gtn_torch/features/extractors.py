@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import torch
@@ -464,11 +464,13 @@ class RelativeFrameChain(FeatureExtractor):
             return torch.zeros(0, dtype=torch.float64)
         poses = torch.stack(frames)  # (P+1, 7)
         t = chain_transform(poses[:-1], poses[1:], self.rotation, self.chain_translation)  # (P, 3 + rot)
-        return torch.cat([t.reshape(-1), *self.folds(t, self.translation_frames(["ee", *objects]))])
+        names = ["ee", *objects]
+        return torch.cat([t.reshape(-1), *self.folds(t, self.translation_frames(zip(names[:-1], names[1:])))])
 
-    def translation_frames(self, frames: Sequence[str]) -> list[str]:
-        """The frame each chain transform of ``frames`` expresses its translation in (``chain_translation``)."""
-        return list(frames[1:] if self.chain_translation == "in_next" else frames[:-1])
+    def translation_frames(self, pairs: Iterable[Sequence[str]]) -> list[str]:
+        """The frame each transform ``(a, b)`` of ``pairs`` expresses its translation in: ``b`` for
+        ``chain_translation="in_next"``, else ``a``."""
+        return [b if self.chain_translation == "in_next" else a for a, b in pairs]
 
     def folds(self, t: torch.Tensor, frames: Sequence[str | None]) -> list[torch.Tensor]:
         """The flat fold and order parts of transforms ``t: (P, 3 + rot)`` whose translations are expressed
@@ -492,7 +494,7 @@ class RelativeFrameChain(FeatureExtractor):
         frames = ["ee", *objects]
         pairs = [f"{prefix}{a}->{b}" for a, b in zip(frames[:-1], frames[1:])]
         out = [blk for p in pairs for blk in _transform_blocks(p, self.rotation)]
-        return out + self.fold_blocks(pairs, self.translation_frames(frames))
+        return out + self.fold_blocks(pairs, self.translation_frames(zip(frames[:-1], frames[1:])))
 
     def chain_dim(self, objects: Sequence[str]) -> int:
         return sum(size for _, size in self.chain_blocks(objects))
@@ -651,7 +653,7 @@ class EdgeFeature(FeatureExtractor):
             a = torch.stack([frames[i] for i, _ in pairs])
             b = torch.stack([frames[j] for _, j in pairs])
             t = chain_transform(a, b, self.rotation, self.chain_translation)  # (len(pairs), 3 + rot)
-            parts += [t.reshape(-1), *self._chain.folds(t, self._pair_frames(pairs))]
+            parts += [t.reshape(-1), *self._chain.folds(t, self._chain.translation_frames(pairs))]
         return torch.cat(parts)
 
     def _to_goal_frames(self, objects: Sequence[str]) -> list[str | None]:
@@ -659,8 +661,6 @@ class EdgeFeature(FeatureExtractor):
         frames = ["ee", *objects]
         return list(frames) if self.translation == "body" else [None] * len(frames)
 
-    def _pair_frames(self, pairs: Sequence[Sequence[str]]) -> list[str]:
-        return [b if self.chain_translation == "in_next" else a for a, b in pairs]
 
     def dim(self, skill_or_node: SkillSpec | str) -> int:
         return sum(size for _, size in self.blocks(skill_or_node))
@@ -685,7 +685,7 @@ class EdgeFeature(FeatureExtractor):
         pairs = self.current_pairs.get(_node_name(skill_or_node), ())
         current = [f"now/{a}->{b}" for a, b in pairs]
         out += [blk for p in current for blk in _transform_blocks(p, self.rotation)]
-        return out + self._chain.fold_blocks(current, self._pair_frames(pairs))
+        return out + self._chain.fold_blocks(current, self._chain.translation_frames(pairs))
 
     def config(self) -> dict:
         return {
