@@ -186,8 +186,13 @@ def _check_fold_order(fold: bool, frames: Sequence[str] | None) -> tuple[str, ..
     return tuple(frames)
 
 
+def _known_frames(objects_by_node: Mapping[str, Sequence[str]]) -> set[str]:
+    """``"ee"`` and every object of some node: the frames a feature can name."""
+    return {"ee", *(o for objs in objects_by_node.values() for o in objs)}
+
+
 def _check_frames_known(frames: Sequence[str], objects_by_node: Mapping[str, Sequence[str]]) -> None:
-    known = {"ee"} | {o for objs in objects_by_node.values() for o in objs}
+    known = _known_frames(objects_by_node)
     unknown = sorted(set(frames) - known)
     if unknown and objects_by_node:
         raise GtnInputError(f"fold_order: {unknown} are not frames of any node; known: {sorted(known)}")
@@ -319,7 +324,7 @@ def _check_current_pairs(
     pairs: Mapping[str, Sequence[Sequence[str]]] | None, objects_by_node: Mapping[str, Sequence[str]]
 ) -> dict[str, tuple[tuple[str, str], ...]]:
     """node -> ``(a, b)`` frame pairs (``"ee"`` or an object of some node), validated."""
-    known = {"ee", *(o for objs in objects_by_node.values() for o in objs)}
+    known = _known_frames(objects_by_node)
     out: dict[str, tuple[tuple[str, str], ...]] = {}
     for node, node_pairs in (pairs or {}).items():
         if node not in objects_by_node:
@@ -580,7 +585,6 @@ class EdgeFeature(FeatureExtractor):
         self.objects_by_node = {str(k): tuple(v) for k, v in objects_by_node.items()}
         self.facts = FactEncoder(facts, joint=fact_joint)
         self.fold = bool(fold)
-        self.fold_order = _check_fold_order(self.fold, fold_order)
         self.current_positions = bool(current_positions)
         # the goal's chain over a node's objects (its chain / chain_dim / chain_blocks; the facts are ours)
         self._chain = RelativeFrameChain(
@@ -591,6 +595,7 @@ class EdgeFeature(FeatureExtractor):
             fold_order=fold_order,
         )
         self.chain_translation = self._chain.chain_translation
+        self.fold_order = self._chain.fold_order
         self.current_pairs = _check_current_pairs(current_pairs, self.objects_by_node)
         _check_frames_known(self.fold_order, self.objects_by_node)
 
@@ -660,7 +665,6 @@ class EdgeFeature(FeatureExtractor):
         """The frame each ``to_goal`` translation is expressed in: the world, or the frame itself (body)."""
         frames = ["ee", *objects]
         return list(frames) if self.translation == "body" else [None] * len(frames)
-
 
     def dim(self, skill_or_node: SkillSpec | str) -> int:
         return sum(size for _, size in self.blocks(skill_or_node))
