@@ -8,4 +8,4 @@ params:
   open_set: true
   ard: true
   scaled_prior: true         # the logit's prior variance independent of the feature's length (gtn_torch.selectors.bayesian)
-  block_precision_scale: null    # e.g. {fact: 0.1, goal_fact: 0.1}: facts a priori more relevant than a pose's coordinates
+  block_precision_scale: {fact: 0.1, goal_fact: 0.1}    # facts a priori more relevant than a pose's coordinates (docs/results/tuning.md)
