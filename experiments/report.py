@@ -2,6 +2,7 @@
 
     python experiments/report.py multirun/table1 multirun/table1_tmp --out docs/results --readme README.md
     python experiments/report.py --from docs/results/table1.json --readme README.md   # README table only
+    python experiments/report.py multirun/gtn_only --keep-from docs/results/table1.json --out docs/results
 
 ``table1.json`` holds one entry per (task, method) with its seed list, ``n_test`` and every metric's mean
 and 95% half-width; the README's table (between ``<!-- table1:begin -->`` and ``<!-- table1:end -->``) is
@@ -44,6 +45,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="where to write table1.json/.md/.csv and fig8.png")
     parser.add_argument("--from", dest="from_json", type=Path, default=None, help="an existing table1.json")
     parser.add_argument("--readme", type=Path, default=None, help="rewrite this file's marked table1 section")
+    parser.add_argument(
+        "--keep-from",
+        type=Path,
+        default=None,
+        help="an earlier table1.json: its (task, method) entries the sweeps do not rerun are kept, marked",
+    )
     parser.add_argument("--wall-s", type=float, default=None, help="the grid's wall time, recorded in the meta")
     args = parser.parse_args(argv)
     try:
@@ -59,7 +66,8 @@ def main(argv: list[str] | None = None) -> int:
             }
             if args.wall_s is not None:
                 meta["grid_wall_s"] = args.wall_s
-            results = report(args.sweep_dirs, args.out, meta=meta)
+            keep = json.loads(args.keep_from.read_text()) if args.keep_from is not None else None
+            results = report(args.sweep_dirs, args.out, meta=meta, keep=keep)
         else:
             parser.error("give sweep directories or --from table1.json")
         table = markdown_from_results(results)

@@ -237,7 +237,7 @@ def markdown_from_results(results: dict[str, Any]) -> str:
     for e in entries:
         seeds = e["seeds"]
         seed_text = f"{len(seeds)} ({seeds[0]}-{seeds[-1]})" if len(seeds) > 1 else str(seeds[0])
-        cells = [e["task"], e["method"].upper(), seed_text]
+        cells = [e["task"], e["method"].upper() + ("*" if "kept_from" in e else ""), seed_text]
         for key, _, digits in METRICS:
             metric = e["metrics"].get(key, {"mean": None, "ci95": None})  # older files lack newer metrics
             cells.append(_fmt(metric["mean"], metric["ci95"], digits))
@@ -248,7 +248,21 @@ def markdown_from_results(results: dict[str, Any]) -> str:
         "are measured in the autonomous test phase (no operator; held-out problems); OOD: the out-of-distribution "
         "phase (wider fixture ranges, cases never demonstrated), autonomous too."
     )
+    kept = sorted({c for e in entries if "kept_from" in e for c in _origin_commits(e["kept_from"], e)})
+    if kept:
+        lines.append(
+            "\n\\* Carried over from an earlier report (code " + ", ".join(c[:7] for c in kept) + "; `kept_from` in "
+            "`table1.json` gives its command): nothing that method runs changed since."
+        )
     return "\n".join(lines)
+
+
+def _origin_commits(origin: dict[str, Any], entry: dict[str, Any]) -> list[str]:
+    """The commits of the sweep directories an entry came from (those whose path names its task and method,
+    else every commit of that report)."""
+    commits = origin.get("code_commits") or {}
+    own = [c for d, c in commits.items() if c and f"{entry['task']}/{entry['method']}" in d]
+    return own or [c for c in commits.values() if c] or ([origin["code_commit"]] if origin.get("code_commit") else [])
 
 
 def replace_marked_section(text: str, name: str, content: str) -> str:
@@ -329,11 +343,33 @@ def plot_fig8(groups: dict[tuple[str, str], list[dict]], path: Path) -> None:
     plt.close(fig)
 
 
+def kept_entries(earlier: dict[str, Any], rerun: Iterable[tuple[str, str]]) -> list[dict[str, Any]]:
+    """The entries of an earlier ``table1.json`` document whose (task, method) was not rerun, each with
+    ``kept_from``: the earlier report's command and commits (an entry kept twice keeps its first origin)."""
+    if not isinstance(earlier, dict) or not isinstance(earlier.get("entries"), list):
+        raise GtnInputError("the earlier table1.json: expected an object with a list 'entries'")
+    rerun = set(rerun)
+    meta = earlier.get("meta") or {}
+    origin = {k: meta.get(k) for k in ("command", "code_commit", "code_commits")}
+    out = []
+    for e in earlier["entries"]:
+        if (e["task"], e["method"]) not in rerun:
+            out.append({**e, "kept_from": e.get("kept_from", origin)})
+    return out
+
+
 def report(
-    sweep_dirs: str | Path | Sequence[str | Path], out_dir: str | Path | None = None, meta: dict | None = None
+    sweep_dirs: str | Path | Sequence[str | Path],
+    out_dir: str | Path | None = None,
+    meta: dict | None = None,
+    keep: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write ``table1.json``, ``table1.md``, ``table1.csv`` and ``fig8.png`` into ``out_dir`` (default: the
     first sweep dir) from every ``summary.json`` below ``sweep_dirs``.
+
+    ``keep``: an earlier ``table1.json`` document; its (task, method) entries that the sweeps do not rerun
+    enter the table as they were (marked, with their origin), e.g. a baseline whose code did not change.
+    Fig. 8 is drawn from the sweeps' runs only.
 
     Returns:
         The ``table1.json`` document: ``{"meta": ..., "entries": [{task, method, seeds, n_test, metrics}]}``.
@@ -347,7 +383,9 @@ def report(
         if missing:
             raise GtnInputError(f"{s['_path']}: fields {missing} missing (made by an older experiments/run.py?)")
     groups = group(summaries)
-    results = {"meta": dict(meta or {}), "entries": results_entries(groups)}
+    entries = results_entries(groups) + (kept_entries(keep, groups) if keep is not None else [])
+    entries.sort(key=lambda e: (e["task"], _method_rank(e["method"])))
+    results = {"meta": dict(meta or {}), "entries": entries}
     (out / "table1.json").write_text(json.dumps(results, indent=1) + "\n")
     (out / "table1.md").write_text(markdown_from_results(results) + "\n")
     write_csv(results["entries"], out / "table1.csv")

@@ -109,3 +109,32 @@ def test_report_names_a_directory_without_summaries(tmp_path):
     (tmp_path / "x" / "summary.json").write_text("{not json")
     with pytest.raises(GtnInputError, match="not valid JSON"):
         report(tmp_path)
+
+
+def test_report_keeps_an_earlier_reports_entries_that_were_not_rerun(tmp_path):
+    sweep = tmp_path / "sweep"
+    for seed in (10000, 10001):
+        d = sweep / "assembly" / "gtn" / f"seed{seed}"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps(_summary("assembly", "gtn", seed, [4, 2, 1, 0])))
+    earlier_dir = tmp_path / "earlier"
+    for method in ("gtn", "man"):
+        d = earlier_dir / "assembly" / method / "seed10000"
+        d.mkdir(parents=True)
+        (d / "summary.json").write_text(json.dumps(_summary("assembly", method, 10000, [9, 9, 9, 9])))
+    commits = {f"/old/multirun/assembly/{m}": c for m, c in (("gtn", "a" * 40), ("man", "b" * 40))}
+    earlier = report(earlier_dir, tmp_path / "out0", meta={"command": "old", "code_commits": commits})
+
+    result = report(sweep, tmp_path / "out1", keep=earlier)
+    assert [(e["task"], e["method"]) for e in result["entries"]] == [("assembly", "gtn"), ("assembly", "man")]
+    gtn, man = result["entries"]
+    assert gtn["seeds"] == [10000, 10001] and "kept_from" not in gtn  # the rerun replaces the earlier entry
+    assert man["metrics"] == earlier["entries"][1]["metrics"]
+    assert man["kept_from"] == {"command": "old", "code_commit": None, "code_commits": commits}
+    table = (tmp_path / "out1" / "table1.md").read_text()
+    assert "| assembly | MAN* |" in table and "| assembly | GTN |" in table
+    assert "code bbbbbbb;" in table and "aaaaaaa" not in table  # the commit of MAN's own sweep directory
+    again = report(sweep, tmp_path / "out2", meta={"command": "new"}, keep=result)
+    assert again["entries"][1]["kept_from"] == man["kept_from"]  # kept twice: still its first origin
+    with pytest.raises(GtnInputError, match="entries"):
+        report(sweep, tmp_path / "out3", keep={"meta": {}})
