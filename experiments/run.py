@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -33,6 +34,7 @@ from gtn_torch.baselines.tmp import TmpPlanner
 from gtn_torch.config_checks import validate_run_config
 from gtn_torch.coordination.coordinator import CoordinatorConfig
 from gtn_torch.coordination.operators import OperatorAborted
+from gtn_torch.errors import GtnInputError
 from gtn_torch.loops.figures import branch_selector_regions, plot_inputs_per_block
 from gtn_torch.loops.online import LoopConfig, OnlineLearningLoop, progress_columns
 from gtn_torch.pipeline import SkillExecutor, prepare_demonstrations, start_states_by_skill
@@ -279,6 +281,9 @@ def main(cfg: DictConfig) -> float:
         print(f"stopped by the operator ({stop}); everything answered is in {Path(cfg.out_dir) / 'journal'}.")
         print(f"resume with: python experiments/run.py hydra.run.dir={cfg.out_dir}")
         return math.nan
+    except GtnInputError as err:  # bad input: its message names the file or field, no traceback
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
     print_summary(summary)
     bulky = ("blocks", "query_reasons", "test_decisions", "ood_decisions")
     print(json.dumps(json_safe({k: v for k, v in summary.items() if k not in bulky})))

@@ -246,3 +246,16 @@ def test_resume_runs_the_saved_config_refuses_contradictions_and_leaves_finished
     again = main_job.run(make_cfg(tmp_path, demo_cache, []), [])
     assert (tmp_path / "summary.json").read_bytes() == before
     assert again["human_inputs"] == json.loads(before)["human_inputs"]
+
+
+def test_a_bad_config_on_the_command_line_is_one_error_line_not_a_traceback(tmp_path):
+    import os
+    import subprocess
+
+    command = [sys.executable, str(ROOT / "experiments" / "run.py"), "loop.n_test=0", f"hydra.run.dir={tmp_path}"]
+    done = subprocess.run(
+        command, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 2
+    assert "error: config: loop.n_test must be >= 1, got 0" in done.stderr
+    assert "Traceback" not in done.stderr + done.stdout

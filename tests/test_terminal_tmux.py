@@ -28,10 +28,11 @@ def wait_for(sock: str, text: str, timeout: float = 240.0, count: int = 1) -> st
     end = time.monotonic() + timeout
     screen = ""
     while time.monotonic() < end:
-        screen = subprocess.run(
+        now = subprocess.run(
             ["tmux", "-L", sock, "capture-pane", "-p", "-t", "op", "-S", "-400"],
             capture_output=True, text=True, check=False,
         ).stdout
+        screen = now or screen  # once the session has ended, report its last screen
         if screen.count(text) >= count:
             return screen
         time.sleep(0.5)
@@ -47,7 +48,7 @@ def test_terminal_operator_in_tmux(tmp_path, demo_cache):
     run_dir = tmp_path / "run"
     cmd = (
         f"cd {ROOT} && PYTHONPATH={ROOT} GTN_CACHE={demo_cache} {sys.executable} experiments/run.py "
-        f"operator=terminal skills.executor=expert loop.n_train=1 loop.n_test=0 "
+        f"operator=terminal skills.executor=expert loop.n_train=1 loop.n_test=1 "
         f"loop.progress=false hydra.run.dir={run_dir}; echo RUN-EXITED; sleep 30"
     )
     subprocess.run(["tmux", "-L", sock, "new-session", "-d", "-s", "op", "-x", "200", "-y", "60", cmd], check=True)
