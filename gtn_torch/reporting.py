@@ -79,6 +79,69 @@ def load_summaries(sweep_dir: str | Path) -> list[dict[str, Any]]:
     return out
 
 
+#: What :func:`decision_breakdown` counts per decision and phase.
+DECISION_COUNTS = ("decisions", "asked", "corrected", "would_ask", "confident_wrong")
+
+
+def decision_breakdown(records: Iterable[dict[str, Any]]) -> dict[tuple[str, str, str], dict[str, int]]:
+    """Where a run asks and errs: counts per ``(phase, kind, name)`` from ``episodes.jsonl`` records.
+
+    ``kind`` is ``"edge"`` (``name``: the node whose edge selector chose the skill) or ``"branch"`` (``name``:
+    the skill whose branch selector chose); a skill with one branch makes no branch decision. Counts
+    (:data:`DECISION_COUNTS`): ``asked`` (the operator was asked), ``corrected`` (not asked, but the operator
+    corrected it, e.g. a skill put right by the answer to its branch question), ``would_ask`` (unsure, with
+    nobody to ask: the test and OOD phases), ``confident_wrong`` (the selector was sure and its own choice was
+    wrong: as the coordinator counts it, the final choice wrong or corrected; a branch only after a right
+    skill). Summed over a run's decisions, ``asked + corrected`` of the learning phase is its ``human_inputs``
+    and the others its ``*_would_ask`` and ``*_confident_wrong``.
+    """
+    out: dict[tuple[str, str, str], dict[str, int]] = {}
+
+    def add(key, queried: bool, corrected: bool, would: bool, reason: str | None, wrong: bool) -> None:
+        c = out.setdefault(key, dict.fromkeys(DECISION_COUNTS, 0))
+        c["decisions"] += 1
+        c["asked"] += bool(queried)
+        c["corrected"] += bool(corrected) and not queried
+        c["would_ask"] += bool(would) and not queried
+        c["confident_wrong"] += (not queried and not would and reason == "confident" and wrong)
+
+    for rec in records:
+        phase = rec["phase"]
+        for s in rec["result"]["steps"]:
+            add((phase, "edge", s["node"]), s["edge_queried"], s["skill_corrected"], s["edge_would_ask"],
+                s["edge_reason"], s["skill_correct"] is False or s["skill_corrected"])
+            if s["branch_reason"] not in (None, "single_branch"):
+                add((phase, "branch", s["skill"]), s["branch_queried"], s["branch_corrected"],
+                    s["branch_would_ask"], s["branch_reason"], s["branch_correct"] is False or s["branch_corrected"])
+    return out
+
+
+#: The fields of a step record that :func:`decision_breakdown` reads.
+STEP_FIELDS = ("node", "skill", "edge_queried", "skill_corrected", "edge_would_ask", "edge_reason", "skill_correct",
+               "branch_queried", "branch_corrected", "branch_would_ask", "branch_reason", "branch_correct")
+
+
+def load_episodes(path: str | Path) -> list[dict[str, Any]]:
+    """The records of one run's ``episodes.jsonl``, each checked for the fields the breakdown reads."""
+    path = Path(path)
+    out = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as err:
+            raise GtnInputError(f"{path}, line {n}: not valid JSON ({err})") from None
+        result = rec.get("result") if isinstance(rec, dict) else None
+        steps = result.get("steps") if isinstance(result, dict) else None
+        if not isinstance(steps, list) or "phase" not in rec:
+            raise GtnInputError(f"{path}, line {n}: expected an episode record with 'phase' and 'result.steps'")
+        for i, step in enumerate(steps):
+            missing = [f for f in STEP_FIELDS if f not in step]
+            if missing:
+                raise GtnInputError(f"{path}, line {n}, step {i}: fields {missing} missing")
+        out.append(rec)
+    return out
+
+
 def operator_of(run_config: Path) -> str | None:
     """Who answered in a run, from its saved ``run_config.yaml``: the operator's class and its numeric
     settings, e.g. ``"NoisyOperator(epsilon=0.05)"``; None without a readable file."""

@@ -97,6 +97,23 @@ def test_end_to_end_bin_sorting_queries_fall_and_dashboard_is_written(tmp_path, 
     assert (tmp_path / "journal" / "journal.jsonl").exists()
     assert (tmp_path / "inputs_per_block.png").stat().st_size > 1000
     assert json.loads((tmp_path / "summary.json").read_text())["human_inputs"] == summary["human_inputs"]
+    # the per-decision breakdown adds up to the coordinator's own counts
+    from gtn_torch.reporting import decision_breakdown, load_episodes
+
+    counts = decision_breakdown(load_episodes(tmp_path / "episodes.jsonl"))
+
+    def total(phase, *fields):
+        return sum(c[f] for (ph, _, _), c in counts.items() if ph == phase for f in fields)
+
+    assert total("train", "asked", "corrected") == summary["human_inputs"]
+    assert total("train", "confident_wrong") == summary["train_confident_wrong"]
+    for phase in ("test", "ood"):
+        assert total(phase, "would_ask") == summary[f"{phase}_would_ask"]
+        assert total(phase, "confident_wrong") == summary[f"{phase}_confident_wrong"]
+    import decisions  # experiments/decisions.py
+
+    table = decisions.tables([tmp_path])
+    assert "### bin_sorting, GTN: 1 runs" in table and "| edge at start |" in table
 
 
 def test_end_to_end_assembly_with_learned_skills_runs(tmp_path, demo_cache):

@@ -138,3 +138,51 @@ def test_report_keeps_an_earlier_reports_entries_that_were_not_rerun(tmp_path):
     assert again["entries"][1]["kept_from"] == man["kept_from"]  # kept twice: still its first origin
     with pytest.raises(GtnInputError, match="entries"):
         report(sweep, tmp_path / "out3", keep={"meta": {}})
+
+
+def _step(node, skill, *, edge=("confident", False, False, False, True), branch=None):
+    """A step record: ``edge`` / ``branch`` = (reason, queried, corrected, would_ask, correct)."""
+    b = branch or (None, False, False, False, None)
+    return {"node": node, "skill": skill, "edge_reason": edge[0], "edge_queried": edge[1],
+            "skill_corrected": edge[2], "edge_would_ask": edge[3], "skill_correct": edge[4],
+            "branch_reason": b[0], "branch_queried": b[1], "branch_corrected": b[2],
+            "branch_would_ask": b[3], "branch_correct": b[4]}
+
+
+def test_decision_breakdown_counts_each_decision_where_it_was_made(tmp_path):
+    from gtn_torch.reporting import decision_breakdown, load_episodes
+
+    train = [
+        _step("start", "pick", edge=("low_confidence", True, False, False, True),
+              branch=("low_confidence", True, False, False, True)),
+        _step("pick", "drop", edge=("confident", False, True, False, True),  # put right by its branch question
+              branch=("low_confidence", True, False, False, True)),
+        _step("drop", "stop", edge=("confident", False, False, False, False)),  # sure and wrong while learning
+    ]
+    test = [
+        _step("start", "pick", branch=("confident", False, False, False, False)),  # sure, wrong branch
+        _step("pick", "attach", edge=("low_confidence", False, False, True, False),  # unsure: not "confident"
+              branch=("single_branch", False, False, False, True)),  # one branch: no decision
+    ]
+    lines = [{"phase": "train", "result": {"steps": train}}, {"phase": "test", "result": {"steps": test}}]
+    path = tmp_path / "episodes.jsonl"
+    path.write_text("\n".join(json.dumps(r) for r in lines) + "\n")
+    counts = decision_breakdown(load_episodes(path))
+    zero = {"decisions": 0, "asked": 0, "corrected": 0, "would_ask": 0, "confident_wrong": 0}
+    assert counts == {
+        ("train", "edge", "start"): zero | {"decisions": 1, "asked": 1},
+        ("train", "branch", "pick"): zero | {"decisions": 1, "asked": 1},
+        ("train", "edge", "pick"): zero | {"decisions": 1, "corrected": 1, "confident_wrong": 1},
+        ("train", "branch", "drop"): zero | {"decisions": 1, "asked": 1},
+        ("train", "edge", "drop"): zero | {"decisions": 1, "confident_wrong": 1},
+        ("test", "edge", "start"): zero | {"decisions": 1},
+        ("test", "branch", "pick"): zero | {"decisions": 1, "confident_wrong": 1},
+        ("test", "edge", "pick"): zero | {"decisions": 1, "would_ask": 1},
+    }
+    del train[1]["edge_reason"]
+    path.write_text(json.dumps(lines[0]) + "\n")
+    with pytest.raises(GtnInputError, match=r"line 1, step 1: fields \['edge_reason'\] missing"):
+        load_episodes(path)
+    path.write_text("[1, 2]\n")
+    with pytest.raises(GtnInputError, match="line 1: expected an episode record"):
+        load_episodes(path)
