@@ -315,7 +315,7 @@ def markdown_from_results(results: dict[str, Any]) -> str:
     if kept:
         lines.append(
             "\n\\* Carried over from an earlier report (code " + ", ".join(c[:7] for c in kept) + "; `kept_from` in "
-            "`table1.json` gives its command): nothing that method runs changed since."
+            "`table1.json` gives its command)."
         )
     return "\n".join(lines)
 
@@ -415,7 +415,9 @@ def kept_entries(earlier: dict[str, Any], rerun: Iterable[tuple[str, str]]) -> l
     meta = earlier.get("meta") or {}
     origin = {k: meta.get(k) for k in ("command", "code_commit", "code_commits")}
     out = []
-    for e in earlier["entries"]:
+    for i, e in enumerate(earlier["entries"]):
+        if not isinstance(e, dict) or not {"task", "method", "metrics"} <= e.keys():
+            raise GtnInputError(f"the earlier table1.json: entries[{i}] needs 'task', 'method' and 'metrics'")
         if (e["task"], e["method"]) not in rerun:
             out.append({**e, "kept_from": e.get("kept_from", origin)})
     return out

@@ -138,6 +138,8 @@ def test_report_keeps_an_earlier_reports_entries_that_were_not_rerun(tmp_path):
     assert again["entries"][1]["kept_from"] == man["kept_from"]  # kept twice: still its first origin
     with pytest.raises(GtnInputError, match="entries"):
         report(sweep, tmp_path / "out3", keep={"meta": {}})
+    with pytest.raises(GtnInputError, match=r"entries\[0\] needs 'task', 'method' and 'metrics'"):
+        report(sweep, tmp_path / "out3", keep={"entries": [{"task": "assembly"}]})
 
 
 def _step(node, skill, *, edge=("confident", False, False, False, True), branch=None):
