@@ -90,10 +90,11 @@ def decision_breakdown(records: Iterable[dict[str, Any]]) -> dict[tuple[str, str
     the skill whose branch selector chose); a skill with one branch makes no branch decision. Counts
     (:data:`DECISION_COUNTS`): ``asked`` (the operator was asked), ``corrected`` (not asked, but the operator
     corrected it, e.g. a skill put right by the answer to its branch question), ``would_ask`` (unsure, with
-    nobody to ask: the test and OOD phases), ``confident_wrong`` (the selector was sure and its own choice was
-    wrong: as the coordinator counts it, the final choice wrong or corrected; a branch only after a right
-    skill). Summed over a run's decisions, ``asked + corrected`` of the learning phase is its ``human_inputs``
-    and the others its ``*_would_ask`` and ``*_confident_wrong``.
+    nobody to ask: the test and OOD phases), ``confident_wrong`` (the selector was sure and its final choice is
+    wrong or was corrected; a branch only after a right skill). Summed over a run's decisions, ``asked +
+    corrected`` of the learning phase is its ``human_inputs`` and the others its ``*_would_ask`` and
+    ``*_confident_wrong``; with a noisy operator a wrong correction of a right choice counts here as wrong
+    (the record keeps the final choice only), so ``train_confident_wrong`` can be a little higher here.
     """
     out: dict[tuple[str, str, str], dict[str, int]] = {}
 
