@@ -7,8 +7,7 @@ Reads each run's ``episodes.jsonl`` (and ``summary.json`` for its task, method a
 (task, method), one Markdown table: for every decision, the human inputs in the learning phase and, in the
 test (or OOD) phase, the decisions made, those it would have asked about and those it made sure and wrong,
 each per run, then which seeds made the confident errors. The totals are the summaries' ``human_inputs``,
-``*_would_ask`` and ``*_confident_wrong`` (:func:`gtn_torch.reporting.decision_breakdown` says where a noisy
-operator's answers make them differ).
+``*_would_ask`` and ``*_confident_wrong`` (:func:`gtn_torch.reporting.decision_breakdown`).
 """
 
 from __future__ import annotations

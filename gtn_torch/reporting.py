@@ -90,11 +90,11 @@ def decision_breakdown(records: Iterable[dict[str, Any]]) -> dict[tuple[str, str
     the skill whose branch selector chose); a skill with one branch makes no branch decision. Counts
     (:data:`DECISION_COUNTS`): ``asked`` (the operator was asked), ``corrected`` (not asked, but the operator
     corrected it, e.g. a skill put right by the answer to its branch question), ``would_ask`` (unsure, with
-    nobody to ask: the test and OOD phases), ``confident_wrong`` (the selector was sure and its final choice is
-    wrong or was corrected; a branch only after a right skill). Summed over a run's decisions, ``asked +
-    corrected`` of the learning phase is its ``human_inputs`` and the others its ``*_would_ask`` and
-    ``*_confident_wrong``; with a noisy operator a wrong correction of a right choice counts here as wrong
-    (the record keeps the final choice only), so ``train_confident_wrong`` can be a little higher here.
+    nobody to ask: the test and OOD phases), ``confident_wrong`` (the selector was sure and its own choice was
+    wrong; a branch only after a right skill). Summed over a run's decisions, ``asked + corrected`` of the
+    learning phase is its ``human_inputs`` and the others its ``*_would_ask`` and ``*_confident_wrong``.
+    Records written before steps kept ``*_own_correct`` count a sure choice as wrong when the final one is
+    wrong or was corrected, which differs only where a noisy operator corrected a right choice.
     """
     out: dict[tuple[str, str, str], dict[str, int]] = {}
 
@@ -106,14 +106,19 @@ def decision_breakdown(records: Iterable[dict[str, Any]]) -> dict[tuple[str, str
         c["would_ask"] += bool(would) and not queried
         c["confident_wrong"] += (not queried and not would and reason == "confident" and wrong)
 
+    def own_wrong(s: dict[str, Any], kind: str) -> bool:
+        if f"{kind}_own_correct" in s:
+            return s[f"{kind}_own_correct"] is False
+        return s[f"{kind}_correct"] is False or bool(s[f"{kind}_corrected"])
+
     for rec in records:
         phase = rec["phase"]
         for s in rec["result"]["steps"]:
             add((phase, "edge", s["node"]), s["edge_queried"], s["skill_corrected"], s["edge_would_ask"],
-                s["edge_reason"], s["skill_correct"] is False or s["skill_corrected"])
+                s["edge_reason"], own_wrong(s, "skill"))
             if s["branch_reason"] not in (None, "single_branch"):
                 add((phase, "branch", s["skill"]), s["branch_queried"], s["branch_corrected"],
-                    s["branch_would_ask"], s["branch_reason"], s["branch_correct"] is False or s["branch_corrected"])
+                    s["branch_would_ask"], s["branch_reason"], own_wrong(s, "branch"))
     return out
 
 

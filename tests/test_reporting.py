@@ -181,6 +181,14 @@ def test_decision_breakdown_counts_each_decision_where_it_was_made(tmp_path):
         ("test", "branch", "pick"): zero | {"decisions": 1, "confident_wrong": 1},
         ("test", "edge", "pick"): zero | {"decisions": 1, "would_ask": 1},
     }
+    # a noisy operator's branch answer "corrected" a right skill: with the own choice recorded it is no error
+    wrongly_corrected = _step("pick", "drop", edge=("confident", False, True, False, False),
+                              branch=("low_confidence", True, False, False, True))
+    old = decision_breakdown([{"phase": "train", "result": {"steps": [wrongly_corrected]}}])
+    recorded = wrongly_corrected | {"skill_own_correct": True}
+    new = decision_breakdown([{"phase": "train", "result": {"steps": [recorded]}}])
+    assert old[("train", "edge", "pick")]["confident_wrong"] == 1  # older records: final choice wrong or corrected
+    assert new[("train", "edge", "pick")] == zero | {"decisions": 1, "corrected": 1}
     del train[1]["edge_reason"]
     path.write_text(json.dumps(lines[0]) + "\n")
     with pytest.raises(GtnInputError, match=r"line 1, step 1: fields \['edge_reason'\] missing"):

@@ -190,6 +190,9 @@ class StepRecord:
     # autonomous (test) mode: the operator is not consulted; these say the decision *would* have asked
     edge_would_ask: bool = False
     branch_would_ask: bool = False
+    # the selector's own best choice vs ground truth, before any answer or correction (None: unknown)
+    skill_own_correct: bool | None = None
+    branch_own_correct: bool | None = None
 
     @property
     def lowest_confidence(self) -> float:
@@ -714,6 +717,8 @@ class Coordinator:
             refit_time_s=edge.refit_s + (0.0 if branch is None else branch.refit_s),
             edge_would_ask=edge.would_ask,
             branch_would_ask=False if branch is None else branch.would_ask,
+            skill_own_correct=edge.own_correct,
+            branch_own_correct=None if branch is None else branch.own_correct,
         )
 
     def _teach_edge(self, ep, step, kind, node, skill, h, state, probs, learn, explanation=None) -> float:
