@@ -40,17 +40,16 @@ def tables(run_dirs: list[Path], phase: str = "test") -> str:
                    "confident but wrong / run | wrong in seeds |")
         out.append("|---|---|---|---|---|---|")
         for kind, name in decisions:
-            def per_run(ph: str, field: str, key: tuple[str, str] = (kind, name), runs=runs) -> float:
-                return sum(c.get((ph, *key), {}).get(field, 0) for _, c in runs) / len(runs)
-
-            inputs = per_run("train", "asked") + per_run("train", "corrected")
-            wrong_by_seed = sorted(
-                ((c[(phase, kind, name)]["confident_wrong"], s) for s, c in runs
-                 if c.get((phase, kind, name), {}).get("confident_wrong")), reverse=True)
+            learning = [c.get(("train", kind, name), {}) for _, c in runs]
+            held_out = [(s, c.get((phase, kind, name), {})) for s, c in runs]
+            inputs = sum(c.get("asked", 0) + c.get("corrected", 0) for c in learning) / n
+            mean = {f: sum(c.get(f, 0) for _, c in held_out) / n for f in ("decisions", "would_ask", "confident_wrong")}
+            wrong_by_seed = sorted(((c["confident_wrong"], s) for s, c in held_out if c.get("confident_wrong")),
+                                   reverse=True)
             seeds = ", ".join(f"{s} ({w})" for w, s in wrong_by_seed) or "-"
             label = f"{'edge at' if kind == 'edge' else 'branch of'} {name}"
-            out.append(f"| {label} | {inputs:.2f} | {per_run(phase, 'decisions'):.2f} | "
-                       f"{per_run(phase, 'would_ask'):.2f} | {per_run(phase, 'confident_wrong'):.2f} | {seeds} |")
+            out.append(f"| {label} | {inputs:.2f} | {mean['decisions']:.2f} | {mean['would_ask']:.2f} | "
+                       f"{mean['confident_wrong']:.2f} | {seeds} |")
         out.append("")
     return "\n".join(out)
 
