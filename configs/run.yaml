@@ -25,6 +25,9 @@ skills:
   cache_dir: ${oc.env:GTN_CACHE,${hydra:runtime.cwd}/data_cache}
   retrieval: {}
 
+network:
+  node_branch: false       # beyond the paper: a node's edge selector also sees which branch its skill just ran
+
 coordinator:
   rho_edge: 0.8
   rho_branch: 0.8

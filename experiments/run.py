@@ -93,6 +93,7 @@ def run(cfg: DictConfig, overrides: list[str] | None = None) -> dict:
         edge_selector_params=OmegaConf.to_container(cfg.selector.edge.params, resolve=True),
         coordinator_config=CoordinatorConfig(**OmegaConf.to_container(cfg.coordinator, resolve=True)),
         journal_dir=out_dir / "journal",
+        node_branch=bool(cfg.network.node_branch),
     )
     starts = start_states_by_skill(demos)
     seed_offset = int(cfg.seed) * 1_000_000

@@ -154,11 +154,12 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     Checked: ``seed`` (int), ``threads`` (>= 1), ``task.name`` and ``task.params`` (known keys, the
     application's ranges), ``skills.*`` (executor, ``demos_per_branch >= 1``, ``demo_seed``, fit options),
     ``coordinator.*`` (rho bounds in [0, 1), ``max_steps >= 1``, ``min_samples >= 0``, ``novelty_threshold``
-    null or > 0, ``checkpoint_every >= 1``, the switches booleans), ``features.*.fact_joint`` (a boolean),
-    ``loop.*`` (``n_train >= 0``, ``n_test >= 1``, ``n_ood >= 0``, ``block >= 1``, ``test_mode``, seeds,
-    ``figure_every >= 0``), ``bootstrap.*`` (``problems >= 0``, ``seed``, ``max_depth >= 1``,
-    ``time_budget_s > 0``), ``method.name``, ``coordinator.confirm_below`` (null or in (0, 1)), the edge selector
-    type, and the operator (``replay`` needs an existing ``operator.path``; ``epsilon`` in [0, 1]).
+    null or > 0, ``checkpoint_every >= 1``, the switches booleans), ``features.*.fact_joint`` and
+    ``network.node_branch`` (booleans), ``loop.*`` (``n_train >= 0``, ``n_test >= 1``, ``n_ood >= 0``,
+    ``block >= 1``, ``test_mode``, seeds, ``figure_every >= 0``), ``bootstrap.*`` (``problems >= 0``,
+    ``seed``, ``max_depth >= 1``, ``time_budget_s > 0``), ``method.name``, ``coordinator.confirm_below``
+    (null or in (0, 1)), the edge selector type, and the operator (``replay`` needs an existing
+    ``operator.path``; ``epsilon`` in [0, 1]).
     """
     if not isinstance(cfg, Mapping | DictConfig):
         raise GtnInputError(f"config: expected a mapping, got {type(cfg).__name__}")
@@ -204,6 +205,10 @@ def validate_run_config(cfg: Mapping | DictConfig) -> None:
     for key in ("frozen", "learn_stop", "autonomous", "ask_when_no_progress", "learn_from_success"):
         if _get(cfg, f"coordinator.{key}", None) is not None:
             _bool(cfg, f"coordinator.{key}")
+    if _get(cfg, "network", None) is not None:
+        _check_known_keys(cfg, "network", {"node_branch"})
+    if _get(cfg, "network.node_branch", None) is not None:
+        _bool(cfg, "network.node_branch")
     for group in ("branch", "edge"):
         if _get(cfg, f"features.{group}.fact_joint", None) is not None:
             _bool(cfg, f"features.{group}.fact_joint")

@@ -195,8 +195,12 @@ def build_coordinator(
     config: CoordinatorConfig | None = None,
     journal_dir: str | Path | None = None,
     resume_if_possible: bool = True,
+    node_branch: bool = False,
 ) -> Coordinator:
     """Alg. 1 for ``app``: branch selectors from the demos, an empty GTN, and (optionally) a journal.
+
+    ``node_branch``: the edge selector of a skill of several branches also sees the branch it just ran
+    (the network's ``node_branches``).
 
     With ``journal_dir`` holding a checkpoint and ``resume_if_possible``, the GTN and selectors are
     rebuilt from checkpoint + journal, so a killed run continues with everything it was taught.
@@ -215,8 +219,10 @@ def build_coordinator(
         log.info("resumed from %s: %d journal lines replayed", journal_dir, state.replayed)
         episodes_done = len(state.episodes_completed)
     else:
+        node_branches = {n: spec.branches for n, spec in app.skills.items() if len(spec.branches) > 1}
         gtn = GeometricTaskNetwork(
-            edge_feature, selector_type=edge_selector_type, selector_params=dict(edge_selector_params or {})
+            edge_feature, selector_type=edge_selector_type, selector_params=dict(edge_selector_params or {}),
+            node_branches=node_branches if node_branch else None,
         )
         selectors = build_branch_selectors(
             app.skills, start_states_by_skill(demos), branch_feature, branch_selector_factory
@@ -270,6 +276,7 @@ def gtn_policy(
     edge_selector_type: str = "LogisticSelector",
     coordinator_config: CoordinatorConfig | None = None,
     journal_dir: str | Path | None = None,
+    node_branch: bool = False,
     **_unused: Any,
 ) -> Coordinator:
     """GTN, FUL and TPH: Alg. 1 with the given features and selectors (see :func:`build_coordinator`)."""
@@ -285,6 +292,7 @@ def gtn_policy(
         edge_selector_type=edge_selector_type,
         config=coordinator_config,
         journal_dir=journal_dir,
+        node_branch=node_branch,
     )
 
 

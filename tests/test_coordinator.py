@@ -143,10 +143,12 @@ def toy_demos(app: ToyApp, n: int = 4) -> dict[str, list[tuple[State, str]]]:
     return demos
 
 
-def make_coordinator(app: ToyApp, operator: Operator, config: CoordinatorConfig | None = None, journal=None):
+def make_coordinator(
+    app: ToyApp, operator: Operator, config: CoordinatorConfig | None = None, journal=None, node_branches=None
+):
     edge = EdgeFeature.for_skills(app.skills, start_objects=app.objects, facts=app.fact_schema)
     chain = RelativeFrameChain(app.skills, facts=app.fact_schema)
-    gtn = GeometricTaskNetwork(edge)
+    gtn = GeometricTaskNetwork(edge, node_branches=node_branches)
     branch = build_branch_selectors(app.skills, toy_demos(app), chain)
     return Coordinator.for_application(
         app, gtn, branch, chain, operator, app.execute, config=config, journal=journal
@@ -612,21 +614,27 @@ def test_same_scene_against_scipy_angles():
     assert not a.same_scene(scene(pos, base_rot, facts={"standing": False}), 0.02, 0.25)
 
 
-def test_a_planner_solution_teaches_what_an_operator_asked_every_decision_would(tmp_path):
+@pytest.mark.parametrize("node_branches", [None, {"pick": ("left", "right")}])
+def test_a_planner_solution_teaches_what_an_operator_asked_every_decision_would(tmp_path, node_branches):
     """``learn_from_solution`` on the expert's executed steps leaves every selector with the samples an
     operator asked at every decision (``min_samples`` forces each question) teaches online; its lines are
-    journaled as not human, replayed on resume, and the note line beside them teaches nothing."""
+    journaled as not human, replayed on resume, and the note line beside them teaches nothing. With
+    ``node_branches`` the pick node's samples end with the branch the pick ran, on both paths."""
     from gtn_torch.coordination import Journal
     from gtn_torch.coordination.journal import read_journal, resume
 
     app = ToyApp()
-    asked = make_coordinator(app, SimulatedOperator(app), CoordinatorConfig(min_samples=10**6))
+    asked = make_coordinator(
+        app, SimulatedOperator(app), CoordinatorConfig(min_samples=10**6), node_branches=node_branches
+    )
     journal = Journal(tmp_path)
-    taught = make_coordinator(app, SimulatedOperator(app), journal=journal)
+    taught = make_coordinator(app, SimulatedOperator(app), journal=journal, node_branches=node_branches)
+    picked = []  # the branch each execution's pick ran
     for seed in range(6):
         inst = app.sample_instance(seed)
         r = asked.run_instance(inst)
         assert r.success and r.human_inputs == r.network_queries + r.branch_queries > 0
+        picked.append(r.plan[0][1])
         steps, state = [], inst.initial
         while (d := app.expert_decision(state, inst.goal)) is not None:
             steps.append((state, *d))
@@ -635,6 +643,9 @@ def test_a_planner_solution_teaches_what_an_operator_asked_every_decision_would(
         n = taught.learn_from_solution(steps, state, inst.goal)
         assert n == taught.sample_count(steps) == len(steps) + sum(s == "pick" for _, s, _ in steps) + 1
     assert taught.gtn.edge_list() == asked.gtn.edge_list()
+    if node_branches:
+        one_hots = [[float(b == "left"), float(b == "right")] for b in picked]
+        assert set(picked) == {"left", "right"} and asked.gtn.selectors["pick"].X[:, -2:].tolist() == one_hots
     for node, sel in asked.gtn.selectors.items():
         assert sel.y == taught.gtn.selectors[node].y and torch.equal(sel.X, taught.gtn.selectors[node].X), node
     for skill, sel in asked.branch_selectors.items():

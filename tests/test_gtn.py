@@ -146,3 +146,61 @@ def test_save_load_round_trip(tmp_path):
         GeometricTaskNetwork.load(tmp_path / "bad.json")
     with pytest.raises(ModelFormatError, match="cannot read"):
         GeometricTaskNetwork.load(tmp_path / "missing.json")
+
+
+def expert_plan_with_branches(app: ToyApp, seed: int) -> list:
+    """As :func:`expert_plan`, with every action a ``(skill, branch)`` pair."""
+    inst = app.sample_instance(seed)
+    plan, s = [START, inst.initial], inst.initial
+    while (d := app.expert_decision(s, inst.goal)) is not None:
+        s = app.execute(*d, s).final_state
+        plan += [d, s]
+    return [*plan, STOP]
+
+
+def test_node_branches_end_the_feature_with_the_branch_that_ran(tmp_path):
+    """A node of ``node_branches`` learns ``h`` followed by the one-hot of the branch its skill ran, the
+    other nodes ``h`` alone; the block is named and sized, saved, and a wrong or missing branch refused."""
+    app = ToyApp()
+    feat = EdgeFeature.for_skills(app.skills, start_objects=app.objects, facts=app.fact_schema)
+    gtn = GeometricTaskNetwork(feat, "BayesianLogisticSelector", node_branches={"pick": ["left", "right"]})
+    plans = [expert_plan_with_branches(app, seed) for seed in range(10)]
+    expected: dict[str, list[torch.Tensor]] = {}
+    for plan in plans:
+        gtn.learn_from_plan(plan)
+        actions, states = plan[0::2], plan[1::2]
+        for n in range(len(states)):
+            node = actions[n] if isinstance(actions[n], str) else actions[n][0]
+            h = feat(states[n], node, states[-1])
+            if node == "pick":
+                h = torch.cat([h, torch.tensor([actions[n][1] == "left", actions[n][1] == "right"]).double()])
+            expected.setdefault(node, []).append(h)
+    for node, rows in expected.items():
+        assert torch.equal(gtn.selectors[node].X, torch.stack(rows)), node
+    assert {a[1] for p in plans for a in p[2:-1:2] if a[0] == "pick"} == {"left", "right"}
+    assert gtn.feature_dim("pick") == feat.dim("pick") + 2 and gtn.feature_dim("drop") == feat.dim("drop")
+    assert gtn.feature_blocks("pick") == [*feat.blocks("pick"), ("branch/pick", 2)]
+    assert gtn.selectors["pick"].block_layout(gtn.feature_dim("pick"))[-1] == ("branch/pick", 2)
+
+    inst = app.sample_instance(50)
+    unknown = gtn.edge_feature("pick", inst.initial, inst.goal)
+    assert unknown[-2:].tolist() == [0.0, 0.0] and torch.equal(unknown[:-2], feat(inst.initial, "pick", inst.goal))
+    with pytest.raises(GtnInputError, match="'up' is not a branch of node 'pick'"):
+        gtn.edge_feature("pick", inst.initial, inst.goal, "up")
+    with pytest.raises(GtnInputError, match=r"plan\[2\]: node 'pick' has node_branches"):
+        gtn.learn_from_plan([START, inst.initial, "pick", inst.goal, STOP])
+
+    gtn.save(tmp_path / "gtn.json")
+    again = GeometricTaskNetwork.load(tmp_path / "gtn.json")
+    assert again.node_branches == {"pick": ("left", "right")}
+    for branch in ("left", "right"):
+        assert (
+            again.edge_probabilities("pick", inst.initial, inst.goal, branch)[0]
+            == gtn.edge_probabilities("pick", inst.initial, inst.goal, branch)[0]
+        )
+    older = json.loads((tmp_path / "gtn.json").read_text())
+    del older["node_branches"]  # a file written before node_branches existed
+    assert GeometricTaskNetwork.from_state_dict(older).node_branches == {}
+    for bad in ({"start": ["a"]}, {"pick": []}, {"pick": ["left", "left"]}, {"pick": "left"}):
+        with pytest.raises(GtnInputError, match="node_branches"):
+            GeometricTaskNetwork(feat, node_branches=bad)

@@ -553,6 +553,7 @@ class Coordinator:
         ep = self.episodes_run if episode is None else int(episode)
         res = EpisodeResult(episode=ep, success=False, reason="max_steps", frozen=cfg.frozen, steps=[])
         node, state = START, initial
+        node_branch: str | None = None  # the branch node's skill just ran (the GTN's node_branches)
         # per execution: (node, scene before, skill, branch, whether the operator gave that choice)
         history: list[tuple[str, State, str, str, bool]] = []
         own: list[_Sample] = []  # the decisions the robot made itself, taught if the task is solved
@@ -562,7 +563,7 @@ class Coordinator:
                 if learn:
                     touched = self._learn_unasked(ep, own, "success") if cfg.learn_from_success else set()
                     if cfg.learn_stop and node != START:
-                        self._teach_stop(ep, step, node, state, goal, refit=False)
+                        self._teach_stop(ep, step, node, state, goal, refit=False, branch=node_branch)
                         touched.add(("skill", node))
                     self._refit(touched)
                 break
@@ -574,7 +575,7 @@ class Coordinator:
             tried = self._tried_here(history, node, state)
 
             # ---- ExUpGtn: next skill, then ExUpBrs: its branch
-            edge, probs, h = self._edge_step(node, state, goal, truth, ctx, tried)
+            edge, probs, h = self._edge_step(node, state, goal, truth, ctx, tried, node_branch)
             self._count(res, edge, "network")
             skill, branch_decision = edge.choice, None
             if skill is not None and skill != STOP:
@@ -612,7 +613,7 @@ class Coordinator:
                 "outcome", phase=phase, episode=ep, step=step, skill=skill, branch=branch,
                 aborted=bool(outcome.aborted), effect_reached=outcome.info.get("effect_reached"),
             )
-            state, node = outcome.final_state, skill
+            state, node, node_branch = outcome.final_state, skill, branch
 
         self.episodes_run += 1
         self._journal(episode=ep, step=len(res.steps), kind="episode_end", node=None, skill=None, answer=None,
@@ -647,13 +648,15 @@ class Coordinator:
         truth: tuple[str, str] | None,
         ctx: dict[str, Any],
         tried: Collection[tuple[str, str]] = (),
+        node_branch: str | None = None,
     ) -> tuple[Decision, dict[str, float], Any]:
         """The next-skill decision at ``node`` (ExUpGtn); also returns the candidates and the feature ``h``.
-        A skill of one branch in ``tried`` asks here (its branch has nothing to ask)."""
+        A skill of one branch in ``tried`` asks here (its branch has nothing to ask); ``node_branch``: the
+        branch ``node``'s skill just ran."""
         t0 = time.perf_counter()
-        probs, h = self.gtn.edge_probabilities(node, state, goal)
+        probs, h = self.gtn.edge_probabilities(node, state, goal, node_branch)
         if h is None:
-            h = self.gtn.edge_feature(node, state, goal)
+            h = self.gtn.edge_feature(node, state, goal, node_branch)
         feature_s = time.perf_counter() - t0
         truth_skill = None if truth is None else truth[0]
         repeat = {s for s, _ in tried if len(self.skills[s].branches) == 1}
@@ -743,9 +746,10 @@ class Coordinator:
         return time.perf_counter() - t0
 
     def _teach_stop(self, ep: int, step: int, node: str, state: State, goal: State, refit: bool = True,
-                    **fields: Any) -> None:
-        """Journal, then learn, the automatic sample ``(h(s, s_G), stop)`` at ``node`` of a solved task."""
-        h = self.gtn.edge_feature(node, state, goal)
+                    branch: str | None = None, **fields: Any) -> None:
+        """Journal, then learn, the automatic sample ``(h(s, s_G), stop)`` at ``node`` of a solved task
+        (``branch``: the one ``node``'s skill ran)."""
+        h = self.gtn.edge_feature(node, state, goal, branch)
         self._journal(episode=ep, step=step, kind="stop", node=node, skill=None, answer=STOP, features=h, state=state,
                       candidates=None, human=False, learn=True, **fields)
         self.gtn.add_sample(node, h, STOP, refit=refit)
@@ -806,20 +810,21 @@ class Coordinator:
             raise GtnInputError("learn_from_solution: steps is empty (a task solved at its start teaches nothing)")
         if self.config.frozen:
             raise GtnInputError("learn_from_solution: the coordinator is frozen (a test phase learns nothing)")
-        node, samples = START, []
+        node, node_branch, samples = START, None, []
         for step, (state, skill, branch) in enumerate(steps):
             self._validate_skill(skill)
             self._validate_branch(skill, branch)
-            samples.append(_Sample(step, "skill", node, skill, self.gtn.edge_feature(node, state, goal), state))
+            h = self.gtn.edge_feature(node, state, goal, node_branch)
+            samples.append(_Sample(step, "skill", node, skill, h, state))
             spec = self.skills[skill]
             if len(spec.branches) > 1:
                 bsel = self.branch_selectors[skill]
                 x = state if bsel.needs_state else self.branch_feature(state, spec)
                 samples.append(_Sample(step, "branch", skill, branch, x, state))
-            node = skill
+            node, node_branch = skill, branch
         touched = self._learn_unasked(-1, samples, source)
         if self.config.learn_stop:
-            self._teach_stop(-1, len(steps), node, final, goal, refit=False, source=source)
+            self._teach_stop(-1, len(steps), node, final, goal, refit=False, branch=node_branch, source=source)
             touched.add(("skill", node))
         self._refit(touched)
         return self.sample_count(steps)

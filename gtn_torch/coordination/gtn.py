@@ -4,6 +4,12 @@ Nodes are skills plus the virtual ``"start"`` and ``"stop"``; ``E`` holds the al
 ``f(v)`` is an edge selector over v's outgoing edges, fed with the edge feature
 ``h(s, s_G)`` of :class:`gtn_torch.features.EdgeFeature` computed for node ``v`` (its objects).
 The class labels of a node's selector are the successor node names.
+
+Beyond the paper, ``node_branches`` lets a node's selector also see which branch of the node's skill
+has just run: ``h`` gets a one-hot over the skill's branches (block ``branch/<node>``; zeros when not
+known). What a skill just did often decides what comes next (a cap picked from its side goes on the peg
+another way than one picked from the top), and one number per branch says it without the selector
+having to read it back from the poses.
 """
 
 from __future__ import annotations
@@ -54,6 +60,8 @@ class GeometricTaskNetwork:
         selector_type: registered selector class name for new nodes (default ``"LogisticSelector"``).
         selector_params: keyword arguments for new selectors (JSON-able; saved with the network).
         nodes: skill names to create up front (``start`` and ``stop`` always exist).
+        node_branches: ``{node: branch names}``: these nodes' edge features end with a one-hot of the
+            branch their skill just ran (module docstring); saved with the network.
     """
 
     def __init__(
@@ -62,6 +70,7 @@ class GeometricTaskNetwork:
         selector_type: str = "LogisticSelector",
         selector_params: Mapping[str, Any] | None = None,
         nodes: Sequence[str] = (),
+        node_branches: Mapping[str, Sequence[str]] | None = None,
     ) -> None:
         selector_params = dict(selector_params or {})
         # a config's edge_params may name the type (configs/selector/*.yaml): it wins over the default
@@ -76,6 +85,7 @@ class GeometricTaskNetwork:
         self.nodes: list[str] = [START, STOP]
         self.edges: dict[str, list[str]] = {}
         self.selectors: dict[str, Selector] = {}
+        self.node_branches = _check_node_branches(node_branches)
         for n in nodes:
             self.add_node(n)
 
@@ -113,15 +123,34 @@ class GeometricTaskNetwork:
             self.selectors[node] = sel = SELECTORS[self.selector_type](**self.selector_params)
             if hasattr(sel, "set_blocks") and hasattr(self.feature, "blocks"):
                 try:  # named feature blocks (ARD, explanations); a node the feature does not know has none
-                    sel.set_blocks(self.feature.blocks(node))
+                    sel.set_blocks(self.feature_blocks(node))
                 except GtnInputError:
                     pass
         return self.selectors[node]
 
     # ------------------------------------------------------------- learning
-    def edge_feature(self, node: str, state: State, goal: State) -> torch.Tensor:
-        """(d,) ``h(state, goal)`` for the outgoing edges of ``node``."""
-        return self.feature(state, node, goal)
+    def edge_feature(self, node: str, state: State, goal: State, branch: str | None = None) -> torch.Tensor:
+        """(d,) ``h(state, goal)`` for the outgoing edges of ``node``; ``branch``: the branch of ``node``'s
+        skill that just ran (used by ``node_branches``' nodes, ignored by the others)."""
+        h = self.feature(state, node, goal)
+        branches = self.node_branches.get(node)
+        if branches is None:
+            return h
+        one_hot = torch.zeros(len(branches), dtype=h.dtype)
+        if branch is not None:
+            if branch not in branches:
+                raise GtnInputError(f"branch: {branch!r} is not a branch of node {node!r} {list(branches)}")
+            one_hot[branches.index(branch)] = 1.0
+        return torch.cat([h, one_hot])
+
+    def feature_dim(self, node: str) -> int:
+        """Length of :meth:`edge_feature` at ``node``."""
+        return int(self.feature.dim(node)) + len(self.node_branches.get(node, ()))
+
+    def feature_blocks(self, node: str) -> list[tuple[str, int]]:
+        """``[(block name, size)]`` of :meth:`edge_feature` at ``node``: the extractor's, then ``branch/{node}``."""
+        branches = self.node_branches.get(node)
+        return list(self.feature.blocks(node)) + ([(f"branch/{node}", len(branches))] if branches else [])
 
     def add_sample(self, node: str, features: torch.Tensor, next_node: str, refit: bool = True) -> bool:
         """Add edge ``(node, next_node)`` if new and the sample ``(features, next_node)`` to ``f(node)``.
@@ -137,6 +166,8 @@ class GeometricTaskNetwork:
 
         Every triple ``(a_n, s_{n+1}, a_{n+1})`` adds edge ``(a_n, a_{n+1})`` and the sample
         ``(h(s_{n+1}, s_G), a_{n+1})`` to ``f(a_n)`` (with ``a_{-1} = start``, ``s_G`` = last state).
+        An action ``a_n`` is a skill name or a ``(skill, branch)`` pair; with ``node_branches`` a node
+        listed there needs the pair (its feature holds the branch).
         """
         plan = list(plan)
         if len(plan) < 3 or len(plan) % 2 == 0:
@@ -147,31 +178,41 @@ class GeometricTaskNetwork:
             raise GtnInputError(
                 f"plan: must begin with {START!r} and end with {STOP!r}, got {plan[0]!r} ... {plan[-1]!r}"
             )
-        nodes, states = plan[0::2], plan[1::2]
+        actions, states = plan[0::2], plan[1::2]
         for i, s in enumerate(states):
             if not isinstance(s, State):
                 raise GtnInputError(f"plan[{2 * i + 1}]: expected a State, got {type(s).__name__}")
-        for i, a in enumerate(nodes):
-            if not isinstance(a, str):
-                raise GtnInputError(f"plan[{2 * i}]: expected a node name (str), got {type(a).__name__}")
+        nodes, branches = [], []
+        for i, a in enumerate(actions):
+            if isinstance(a, tuple) and len(a) == 2 and all(isinstance(x, str) for x in a):
+                a, b = a
+            elif isinstance(a, str):
+                b = None
+            else:
+                raise GtnInputError(f"plan[{2 * i}]: expected a node name or a (skill, branch) pair, got {a!r:.60}")
+            if b is None and a in self.node_branches:
+                raise GtnInputError(f"plan[{2 * i}]: node {a!r} has node_branches; give ({a!r}, branch)")
+            nodes.append(a)
+            branches.append(b)
         goal = states[-1]
         touched = set()
         for n in range(len(states)):
             src, dst = nodes[n], nodes[n + 1]
-            self.add_sample(src, self.edge_feature(src, states[n], goal), dst, refit=False)
+            self.add_sample(src, self.edge_feature(src, states[n], goal, branches[n]), dst, refit=False)
             touched.add(src)
         if refit:
             for node in touched:
                 self.selectors[node].refit()
 
     def edge_probabilities(
-        self, node: str, state: State, goal: State
+        self, node: str, state: State, goal: State, branch: str | None = None
     ) -> tuple[dict[str, float], torch.Tensor | None]:
-        """``{successor: rho_e}`` over node's outgoing edges and the feature used (None without edges)."""
+        """``{successor: rho_e}`` over node's outgoing edges and the feature used (None without edges);
+        ``branch`` as for :meth:`edge_feature`."""
         succ = self.successors(node)
         if not succ:
             return {}, None
-        h = self.edge_feature(node, state, goal)
+        h = self.edge_feature(node, state, goal, branch)
         return self.selector(node).proba_dict(h), h
 
     def refit_all(self) -> None:
@@ -318,6 +359,7 @@ class GeometricTaskNetwork:
             "nodes": list(self.nodes),
             "edges": {k: list(v) for k, v in self.edges.items()},
             "selectors": {k: s.to_json_dict() for k, s in self.selectors.items()},
+            "node_branches": {k: list(v) for k, v in self.node_branches.items()},
         }
 
     @classmethod
@@ -332,7 +374,9 @@ class GeometricTaskNetwork:
             )
         try:
             feat = feature if feature is not None else extractor_from_config(state["feature"])
-            gtn = cls(feat, state["selector_type"], state["selector_params"])
+            # node_branches: absent in files written before it existed (none)
+            gtn = cls(feat, state["selector_type"], state["selector_params"],
+                      node_branches=state.get("node_branches"))
             nodes, edges, selectors = state["nodes"], state["edges"], state["selectors"]
         except KeyError as err:
             raise ModelFormatError(f"GTN state is missing field {err.args[0]!r}") from None
@@ -403,6 +447,26 @@ def _check_graph(nodes: Any, edges: Any, selectors: Any) -> None:
     for node in selectors:
         if node not in nodes:
             raise ModelFormatError(f"GTN state: selectors[{node!r}]: {node!r} is not a node {nodes}")
+
+
+def _check_node_branches(node_branches: Any) -> dict[str, tuple[str, ...]]:
+    if node_branches is None:
+        return {}
+    if not isinstance(node_branches, Mapping):
+        raise GtnInputError(f"node_branches: expected {{node: [branch, ...]}}, got {type(node_branches).__name__}")
+    out = {}
+    for node, branches in node_branches.items():
+        if (
+            not isinstance(node, str) or node in (START, STOP) or isinstance(branches, str)
+            or not isinstance(branches, Sequence) or not branches
+            or not all(isinstance(b, str) and b for b in branches) or len(set(branches)) != len(branches)
+        ):
+            raise GtnInputError(
+                f"node_branches[{node!r}]: expected a skill node and a list of distinct branch names, "
+                f"got {branches!r:.80}"
+            )
+        out[node] = tuple(branches)
+    return out
 
 
 def default_gtn(feature: FeatureExtractor, **selector_params: Any) -> GeometricTaskNetwork:

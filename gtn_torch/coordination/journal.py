@@ -293,7 +293,7 @@ def check_record(
         if kind == "stop" and answer != STOP:
             raise ModelFormatError(f"{where}: a 'stop' line must answer {STOP!r}, got {answer!r}")
         try:
-            dim = int(gtn.feature.dim(node))
+            dim = gtn.feature_dim(node)
         except Exception:  # an extractor that cannot size this node: use the node's own data
             dim = _data_dim(gtn.selectors[node]) if node in gtn.selectors else None
         _finite_vector(rec.get("features"), where, "features", dim)
