@@ -11,7 +11,7 @@ demonstrations), so they lean to the hard ones: compare settings with it, do not
 
 A setting is the stored selector's type and hyperparameters with overrides:
 ``--variant NAME:key=value,key=value`` (values are JSON, e.g. ``intercept_precision=0.1``,
-``alpha_bounds=[0.1,100]``). Report-seed runs (seed >= 10000) are refused: this is a tuning tool.
+``alpha_bounds=[0.1,100]``, ``selector_type="BayesianSoftmaxSelector"``). Report-seed runs (seed >= 10000) are refused: this is a tuning tool.
 
 Run: ``python benchmarks/selector_replay.py RUN_DIR... [--selector branch:pick_bin] [--n 10,20,30]
 [--variant wide:intercept_precision=0.1]``; the last line is JSON
@@ -21,6 +21,7 @@ Run: ``python benchmarks/selector_replay.py RUN_DIR... [--selector branch:pick_b
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -30,7 +31,7 @@ import torch
 from gtn_torch.coordination.gtn import GeometricTaskNetwork
 from gtn_torch.coordination.journal import CHECKPOINT_NAME, JOURNAL_NAME, read_journal_lines
 from gtn_torch.errors import GtnInputError
-from gtn_torch.selectors.base import Selector, selector_from_state
+from gtn_torch.selectors.base import SELECTORS, Selector, selector_from_state
 
 REPORT_SEED0 = 10000
 
@@ -59,9 +60,18 @@ def run_selectors(run_dir: str | Path) -> dict[str, Selector]:
 def fresh(selector: Selector, overrides: Mapping[str, object], known_classes: bool) -> Selector:
     """An untrained selector of ``selector``'s type and hyperparameters, with ``overrides``; it starts with
     ``selector``'s classes if ``known_classes`` (a skill's branches are known from the start), else with
-    none (a node's successors appear as they are taught)."""
-    params = {**selector.hyperparameters(), **overrides}
-    return type(selector)(list(selector.classes) if known_classes else [], **params)
+    none (a node's successors appear as they are taught). ``overrides["selector_type"]`` names another
+    registered type: the stored hyperparameters it does not take are dropped."""
+    overrides = dict(overrides)
+    kind = type(selector)
+    if "selector_type" in overrides:
+        name = overrides.pop("selector_type")
+        if name not in SELECTORS:
+            raise GtnInputError(f"selector_type: expected one of {sorted(SELECTORS)}, got {name!r}")
+        kind = SELECTORS[name]
+    takes = inspect.signature(kind.__init__).parameters
+    params = {k: v for k, v in selector.hyperparameters().items() if k in takes}
+    return kind(list(selector.classes) if known_classes else [], **{**params, **overrides})
 
 
 def replay(

@@ -57,3 +57,20 @@ def test_report_seed_runs_are_refused(tmp_path):
         run_selectors(tmp_path)
     with pytest.raises(GtnInputError, match="no summary.json"):
         run_selectors(tmp_path / "missing")
+
+
+def test_a_variant_may_name_another_selector_type():
+    """``selector_type`` swaps the class; the stored hyperparameters it does not take are dropped (the
+    paper's logistic selector takes none of the Bayesian ones) and its decisions are its own."""
+    from selector_replay import fresh
+
+    from gtn_torch.selectors import LogisticSelector
+
+    runs = [_run(s) for s in range(3)]
+    made = fresh(runs[0], {"selector_type": "LogisticSelector", "l2": 0.5}, known_classes=True)
+    assert type(made) is LogisticSelector and made.classes == ["left", "right"] and made.l2 == 0.5
+    out = replay(runs, {"selector_type": "LogisticSelector"}, ns=[12])
+    # the plain logistic regression separates the two clusters and is sure on both sides
+    assert out[12] == {"accuracy": 1.0, "would_ask": 0.0, "confident_wrong": 0.0, "decisions": 72}
+    with pytest.raises(GtnInputError, match="selector_type: expected one of"):
+        fresh(runs[0], {"selector_type": "Oracle"}, known_classes=True)
