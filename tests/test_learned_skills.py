@@ -435,3 +435,33 @@ def test_demo_peak_speeds_match_finite_differences():
     assert v == pytest.approx((np.linalg.norm(np.diff(p, axis=0), axis=1) / 0.04).max())
     steps = (r[1:] * r[:-1].inv()).magnitude()
     assert w == pytest.approx((steps / 0.04).max(), rel=1e-6)
+
+
+def test_a_lying_cap_is_dropped_into_the_pallet_either_end_first():
+    """``drop/from_top`` learned from demos that all held the cap's opening to one side of the hand drops a
+    cap held the other way round into the pallet too: the pallet takes a lying cap either end first, so the
+    skill's frames treat both ends alike (with the cap's end told apart, the hand's turn relative to the cap
+    was the rule and the hand was turned over)."""
+    from gtn_torch.backends.mujoco.apps.assembly.perception import opening_side
+
+    torch.set_num_threads(1)
+    app = make_application("assembly")
+    pair = ("drop", "from_top")
+    demos = generate_demonstrations(app, seed=2, demos_per_branch=2, only=[pair], progress=False)
+    sides = {opening_side(d.states()[0]) for d in demos}
+    assert len(demos) == 2 and len(sides) == 1  # the case in question: every demo the same way round
+    spec = dataclasses.replace(app.skills["drop"], branches=("from_top",))
+    lib = SkillLibrary.fit({"drop": spec}, demos)
+    backend = app.make_backend()
+    for seed in range(5000, 5100):
+        inst = app.sample_instance(seed)
+        if app.expert_decision(inst.initial, inst.goal) != ("pick", "lying"):
+            continue
+        start = backend.reset(inst)
+        held = backend.execute(app.expert_reference("pick", "lying", start, inst.goal)).final_state
+        if app.expert_decision(held, inst.goal) == pair and opening_side(held) not in sides:
+            break
+    else:
+        raise AssertionError("no problem holds the cap the other way round")
+    out = backend.execute(lib.reference(*pair, held, inst.goal))
+    assert app.skill_effect_reached(*pair, held, out.final_state, inst.goal), seed

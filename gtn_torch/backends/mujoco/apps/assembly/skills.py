@@ -55,7 +55,13 @@ def skill_specs() -> dict[str, SkillSpec]:
         # the cap's quarter turn is taken nearest the fixture it goes to: its turn there is the short one
         "translate": SkillSpec("translate", ("cap", "platform"), ("default",), 16, cap, symmetry_reference="platform"),
         "attach": SkillSpec("attach", ("cap", "peg"), ("default",), 18, cap, symmetry_reference="peg"),
-        "drop": SkillSpec("drop", ("cap", "pallet"), ("from_top", "from_side"), 17, cap, symmetry_reference="pallet"),
+        # the pallet takes a lying cap either end first: two demos with the opening the same way would
+        # otherwise make the hand's turn relative to the cap the rule, and a cap lying the other way round
+        # would be carried with the hand upside down
+        "drop": SkillSpec(
+            "drop", ("cap", "pallet"), ("from_top", "from_side"), 17, cap, frame_symmetries=prism,
+            symmetry_reference="pallet",
+        ),
     }
 
 
