@@ -11,7 +11,8 @@ demonstrations), so they lean to the hard ones: compare settings with it, do not
 
 A setting is the stored selector's type and hyperparameters with overrides:
 ``--variant NAME:key=value,key=value`` (values are JSON, e.g. ``intercept_precision=0.1``,
-``alpha_bounds=[0.1,100]``, ``selector_type="BayesianSoftmaxSelector"``). Report-seed runs (seed >= 10000) are refused: this is a tuning tool.
+``alpha_bounds=[0.1,100]``; ``selector_type="LogisticSelector"`` swaps the selector's class, keeping the stored
+hyperparameters it takes). Report-seed runs (seed >= 10000) are refused: this is a tuning tool.
 
 Run: ``python benchmarks/selector_replay.py RUN_DIR... [--selector branch:pick_bin] [--n 10,20,30]
 [--variant wide:intercept_precision=0.1]``; the last line is JSON
